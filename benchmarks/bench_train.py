@@ -39,7 +39,7 @@ from dacsac_lite.train.trainer import Trainer, TrainingObjective, phase_of
 from dacsac_lite.train.validation import to_device
 
 RESULTS = Path(__file__).resolve().parent / "results" / "train.json"
-CASES = [("lite", 64, 208, 4), ("paper", 256, 832, 4)]
+CASES = [("lite", 64, 208, 4, 5), ("paper", 256, 832, 4, 1)]  # preset, height, width, batch, timed repeats
 
 
 def _sync(device: torch.device) -> None:
@@ -122,19 +122,19 @@ def gpu_case(root: Path, batch: dict, repeats: int) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="CPU preset only, 1 repeat")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, help="timed steps per phase for every case (default: 5 lite, 1 paper)")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = PyTorch's default)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     args = parser.parse_args(argv)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    repeats = 1 if args.quick else args.repeats
     cases = CASES[:1] if args.quick else CASES
     result = {"machine": platform.processor() or platform.machine(), "torch": torch.__version__,
               "torch_threads": torch.get_num_threads(), "device": args.device, "cases": {}}
     print(f"{'case':<26}{'phase 1':>10}{'phase 2':>10}{'phase 3':>10}{'nets':>10}{'ratio':>8}   (s per step)")
     with tempfile.TemporaryDirectory() as tmp:
-        for preset, height, width, batch_size in cases:
+        for preset, height, width, batch_size, repeats in cases:
+            repeats = 1 if args.quick else (args.repeats or repeats)
             root = Path(tmp) / f"{preset}_{height}x{width}"
             write_dataset(root, 1, 3, height, width, seed=0, progress=False)
             tr = make_trainer(root, preset, height, width, batch_size, args.device, bf16=False)
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> dict:
             name = f"{preset} {width}x{height} b{batch_size}"
             case = {**steps, "networks_alone": nets, "overhead_ratio": steps["phase3"] / nets, "repeats": repeats}
             if args.device == "cuda" and preset == "paper":
-                case["gpu"] = gpu_case(root, batch, repeats)
+                case["gpu"] = gpu_case(root, batch, max(repeats, 5))
             result["cases"][name] = case
             print(f"{name:<26}" + "".join(f"{steps[k]:>10.3f}" for k in steps) + f"{nets:>10.3f}{case['overhead_ratio']:>8.2f}")
             for key, g in case.get("gpu", {}).items():

@@ -216,7 +216,11 @@ def read_checkpoint(path: Path) -> tuple[dict, Config, bool]:
 
 
 def trained_model(ckpt: dict, cfg: Config, device: torch.device) -> DacsacModel:
-    """The networks of `cfg.model` with the checkpoint's weights, in eval mode on `device`."""
+    """The networks of `cfg.model` with the checkpoint's weights, in eval mode on `device`.
+
+    (`train.trainer.load_trained_model` would also open the ImageNet file the config was trained from,
+    which the machine running inference need not have; `read_checkpoint` drops it from the config.)
+    """
     model = build_model(cfg)
     load_model(ckpt, model)
     return model.to(device).eval()

@@ -104,34 +104,47 @@ def test_chapter_map_lists_every_chapter():
 
 
 class _Outputs(html.parser.HTMLParser):
-    """Text of every `cell_output` element of a page, and the ids of its exercise and solution blocks."""
+    """Text of every `cell_output` element of a page (and of those inside folded solutions), and the ids of
+    its exercise and solution blocks."""
 
     def __init__(self) -> None:
         super().__init__()
         self.outputs: list[str] = []
+        self.solution_outputs: list[str] = []
         self.exercises: list[str] = []
         self.solutions: list[str] = []
-        self._depth = 0
+        self._output_depth = 0  # open divs inside the current cell_output (0: not in one)
+        self._solution_depth = 0  # open divs inside the current solution block
 
     def handle_starttag(self, tag, attrs):
+        if tag != "div":
+            return
         classes = (dict(attrs).get("class") or "").split()
-        if tag == "div" and "exercise" in classes:
+        if "exercise" in classes:
             self.exercises.append(dict(attrs).get("id", ""))
-        if tag == "div" and "solution" in classes and "dropdown" in classes:
+        if self._solution_depth:
+            self._solution_depth += 1
+        elif "solution" in classes and "dropdown" in classes:
             self.solutions.append(dict(attrs).get("id", ""))
-        if self._depth:
-            self._depth += tag == "div"
-        elif tag == "div" and "cell_output" in classes:
-            self._depth = 1
+            self._solution_depth = 1
+        if self._output_depth:
+            self._output_depth += 1
+        elif "cell_output" in classes:
+            self._output_depth = 1
             self.outputs.append("")
+            if self._solution_depth:
+                self.solution_outputs.append("")
 
     def handle_endtag(self, tag):
-        if self._depth and tag == "div":
-            self._depth -= 1
+        if tag == "div":
+            self._output_depth -= bool(self._output_depth)
+            self._solution_depth -= bool(self._solution_depth)
 
     def handle_data(self, data):
-        if self._depth:
+        if self._output_depth:
             self.outputs[-1] += data
+            if self._solution_depth:
+                self.solution_outputs[-1] += data
 
 
 @pytest.mark.skipif(os.environ.get("DACSAC_BOOK") != "1", reason="builds the whole book: set DACSAC_BOOK=1")
@@ -155,4 +168,5 @@ def test_book_builds_offline_with_every_chapter_and_no_error():
         count = sum(is_exercise(c) for c in nbformat.read(chapter, as_version=4).cells)
         assert len(parsed.exercises) == count, f"{page.name}: {len(parsed.exercises)} exercise blocks, {count} exercises"
         assert len(parsed.solutions) == count, f"{page.name}: {len(parsed.solutions)} folded solutions, {count} exercises"
-        assert text.count(": passed") >= count, f"{page.name}: the solutions' checks did not all print their pass line"
+        passed = [o for o in parsed.solution_outputs if "passed" in o]
+        assert len(passed) == count, f"{page.name}: {len(passed)} of {count} folded solutions show their check's pass line"

@@ -122,6 +122,7 @@ def test_perturbed_changes_every_number_and_keeps_types():
     assert out["a"].tolist() == [[4, 5]] and out["a"].dtype == a.dtype
     assert out["pair"] == (3, 1.5) and isinstance(out["pair"], tuple)
     assert out["flag"] is False and out["mask"].tolist() == [False, True]
+    assert classroom.perturbed({"b", "a"}) == {"b"} and classroom.perturbed(frozenset()) == frozenset({"<wrong member>"})
     with pytest.raises(TypeError, match="str"):
         classroom.perturbed("text")
 

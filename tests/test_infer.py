@@ -142,5 +142,6 @@ def test_bad_inputs_are_named(ckpt, tmp_path):
 @pytest.mark.skipif(not PRETRAINED, reason="no pretrained checkpoint in data_samples/checkpoints/")
 def test_pretrained_checkpoint_on_the_sample(tmp_path):
     summary = infer.run_infer(PRETRAINED[0], SEQ, tmp_path / "out", boxes=SEQ / "boxes", max_frames=FRAMES)
-    assert all(summary["finite"].values())
-    assert (tmp_path / "out" / "sequence.gif").is_file()
+    assert summary["residual_enabled"] and summary["boxes"]  # trained through phases 1-3
+    assert all(summary["finite"].values()) and set(summary["finite"]) == {"depth", "residual", "ego", "inliers", "moving"}
+    assert (tmp_path / "out" / "sequence.gif").is_file() and (tmp_path / "out" / "overview.png").is_file()
