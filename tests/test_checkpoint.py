@@ -20,15 +20,6 @@ from dacsac_lite.train.checkpoint import (
 from dacsac_lite.train.config import load_config
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny networks: one CPU thread is faster than several (and much faster on a crowded machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def nets():
     torch.manual_seed(0)

@@ -35,15 +35,6 @@ def worker(root: str, out: str) -> None:
     dist.destroy_process_group()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny networks: one CPU thread is faster than several (and much faster on a crowded machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def data_root(tmp_path_factory):
     from dacsac_lite.data.synthetic import write_dataset

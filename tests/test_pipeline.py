@@ -243,6 +243,36 @@ def test_photometric_and_geometric_losses_vanish_at_the_truth_only_with_the_resi
     assert terms["mp"] > 0.01 and terms["ms"] > 0 and terms_rigid["mp"] == 0 and terms_rigid["ms"] == 0
 
 
+def _mean_photometric(model, batch, overrides):
+    """L_p over the valid pixels of every default pair (no inconsistency mask), averaged over the pairs."""
+    with torch.no_grad():
+        out = model(batch, overrides=overrides)
+    losses = [photometric_loss(out.images[:, p.target], p.warped_image, p.valid & p.ego_valid) for p in out.pairs]
+    return float(torch.stack(losses).mean())
+
+
+def test_photometric_loss_is_smallest_at_the_truth(model, world):
+    """L_p at the truth is not 0 (bilinear resampling blurs the 1-2 px texture and 3x3 SSIM sees it: 0.18 at
+    208x64), but every perturbation of depth, pose or residual raises it, and the floor halves with resolution."""
+    batch, pairs = _world_batch(world), default_pairs(3)
+    truth = _gt_overrides(world, pairs)
+    at_truth = _mean_photometric(model, batch, truth)
+    pose = truth["pose"].clone()
+    pose[:, 2, 0, 3] += 0.1  # the last camera 10 cm to the right
+    perturbed = {
+        "depth x 0.97": {**truth, "depth": truth["depth"] * 0.97},
+        "depth x 1.03": {**truth, "depth": truth["depth"] * 1.03},
+        "pose + 10 cm": {**truth, "pose": pose},
+        "residual x 0.5": {**truth, "residual": {k: 0.5 * v for k, v in truth["residual"].items()}},
+        "residual x 1.5": {**truth, "residual": {k: 1.5 * v for k, v in truth["residual"].items()}},
+    }
+    for name, overrides in perturbed.items():
+        assert _mean_photometric(model, batch, overrides) > at_truth + 0.005, name
+    fine = render_sequence(3, 128, 416, seed=0)
+    at_fine_truth = _mean_photometric(model, _world_batch(fine), _gt_overrides(fine, pairs))
+    assert at_fine_truth < 0.75 * at_truth, (at_fine_truth, at_truth)
+
+
 def test_cycle_consistency_is_small_for_the_true_fields_only(model, world):
     """L_mc of the true fields in both directions against the true forward field with a zero backward residual."""
     batch = _world_batch(world)

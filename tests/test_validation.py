@@ -34,7 +34,6 @@ def dataset(tmp_path_factory):
 
 
 def test_ground_truth_scores_perfectly_and_constant_depth_by_hand(dataset):
-    torch.set_num_threads(1)
     metrics = validate(TruthModel(), evenly_spaced_batches(dataset, 0, 2))
     assert metrics["abs_rel"] < 1e-6 and metrics["abs_rel_obj"] < 1e-6 and metrics["a1"] == 1.0
     want = []

@@ -115,25 +115,40 @@ def read_gt(seq_dir: Path, index: int) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files}
 
 
-def write_poses(seq_dir: Path, cam_to_world: np.ndarray) -> None:
-    """Write `gt/poses.txt`: one camera-to-world 3x4 matrix per line (KITTI pose format)."""
+def write_pose_file(path: Path, cam_to_world: np.ndarray) -> None:
+    """Write [N,4,4] camera-to-world poses as a KITTI pose file: one row-major 3x4 matrix per line."""
     cam_to_world = np.asarray(cam_to_world, dtype=np.float64)
-    path = seq_dir / "gt" / "poses.txt"
+    if cam_to_world.ndim != 3 or cam_to_world.shape[1:] != (4, 4):
+        raise ValueError(f"poses must be [N,4,4], got {list(cam_to_world.shape)}")
+    if not np.isfinite(cam_to_world).all():
+        raise ValueError(f"poses for {path} contain NaN or inf")
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, cam_to_world[:, :3, :4].reshape(-1, 12), fmt="%.9e")
+    np.savetxt(path, cam_to_world[:, :3, :4].reshape(-1, 12), fmt="%.12e")
+
+
+def read_pose_file(path: Path) -> np.ndarray:
+    """KITTI pose file (12 numbers per line, row-major 3x4 camera-to-world) -> [N,4,4] float64."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"missing pose file: {path}")
+    rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
+    if rows.shape[1] != 12:
+        raise ValueError(f"malformed pose file {path}: expected 12 numbers per line, got {rows.shape[1]}")
+    poses = np.tile(np.eye(4), (rows.shape[0], 1, 1))
+    poses[:, :3, :4] = rows.reshape(-1, 3, 4)
+    return poses
+
+
+def write_poses(seq_dir: Path, cam_to_world: np.ndarray) -> None:
+    """Write `gt/poses.txt` of a sequence (KITTI pose format, `write_pose_file`)."""
+    write_pose_file(Path(seq_dir) / "gt" / "poses.txt", cam_to_world)
 
 
 def read_poses(seq_dir: Path) -> np.ndarray | None:
     """Read `gt/poses.txt` as float64 [N,4,4], or None where the sequence has no poses."""
     path = Path(seq_dir) / "gt" / "poses.txt"
-    if not path.exists():
-        return None
-    rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    if rows.shape[1] != 12:
-        raise ValueError(f"malformed pose file {path}: expected 12 numbers per line")
-    poses = np.tile(np.eye(4), (rows.shape[0], 1, 1))
-    poses[:, :3, :4] = rows.reshape(-1, 3, 4)
-    return poses
+    return read_pose_file(path) if path.exists() else None
 
 
 def list_frames(seq_dir: Path) -> list[int]:

@@ -28,9 +28,11 @@ invariant to a rigid motion of the whole trajectory, so only the scale of the al
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
+import torch
+
+from dacsac_lite.data.format import read_pose_file, write_pose_file  # noqa: F401  (the KITTI pose-file codecs, re-exported)
+from dacsac_lite.geometry import invert_pose
 
 KITTI_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
 ALIGNMENTS = ("7dof", "6dof", "scale", None)
@@ -45,35 +47,9 @@ def _check_poses(name: str, poses: np.ndarray) -> np.ndarray:
     return poses
 
 
-def read_pose_file(path: Path) -> np.ndarray:
-    """KITTI pose file (12 numbers per line, row-major 3x4 camera-to-world) -> [N,4,4] float64."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"missing pose file: {path}")
-    rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    if rows.shape[1] != 12:
-        raise ValueError(f"malformed pose file {path}: expected 12 numbers per line, got {rows.shape[1]}")
-    poses = np.tile(np.eye(4), (rows.shape[0], 1, 1))
-    poses[:, :3, :4] = rows.reshape(-1, 3, 4)
-    return poses
-
-
-def write_pose_file(path: Path, poses: np.ndarray) -> None:
-    """Write [N,4,4] camera-to-world poses as a KITTI pose file."""
-    poses = _check_poses("poses", poses)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, poses[:, :3, :4].reshape(-1, 12), fmt="%.12e")
-
-
 def invert_poses(T: np.ndarray) -> np.ndarray:
-    """Exact SE(3) inverses `[R^T, -R^T t]` of [N,4,4] (numpy twin of `geometry.invert_pose`)."""
-    T = _check_poses("T", T)
-    out = np.tile(np.eye(4), (T.shape[0], 1, 1))
-    R_t = T[:, :3, :3].transpose(0, 2, 1)
-    out[:, :3, :3] = R_t
-    out[:, :3, 3] = -np.einsum("nij,nj->ni", R_t, T[:, :3, 3])
-    return out
+    """Exact SE(3) inverses `[R^T, -R^T t]` of [N,4,4] float64 (`geometry.invert_pose` on numpy arrays)."""
+    return invert_pose(torch.from_numpy(_check_poses("T", T))).numpy()
 
 
 def chain_relative_poses(T_rel: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
