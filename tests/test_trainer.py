@@ -117,3 +117,13 @@ def test_bf16_needs_cuda(data_root, tmp_path):
         pytest.skip("CUDA present")
     with pytest.raises(ValueError, match="bf16"):
         Trainer(tiny(data_root, tmp_path, "train.bf16=true", "train.device=cpu"))
+
+
+def test_an_empty_validation_split_means_no_validation(tmp_path):
+    root = tmp_path / "data"
+    write_dataset(root, num_sequences=1, num_frames=3, height=40, width=64, seed=0, progress=False)
+    (root / "val.txt").write_text("\n")
+    tr = Trainer(tiny(root, tmp_path / "run", "data.val_split=val", "train.phases=[1]", "train.epochs=[1, 0, 0]"))
+    assert tr.val_set is None
+    assert tr.fit() == {}
+    assert not [r for r in read_log(tmp_path / "run" / "log.jsonl") if r["kind"] == "val"]

@@ -140,7 +140,9 @@ class Trainer:
             set_rng_state(self._resume_state["rng"])
 
     def _has_split(self, split: str) -> bool:
-        return (Path(self.cfg.data.root) / f"{split}.txt").is_file()
+        """True where `<root>/<split>.txt` exists and names at least one sequence (an empty file: no split)."""
+        path = Path(self.cfg.data.root) / f"{split}.txt"
+        return path.is_file() and any(line.strip() for line in path.read_text().splitlines())
 
     # ------------------------------------------------------------------------------------------
     # The loop
