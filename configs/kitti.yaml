@@ -15,6 +15,7 @@ model:
   preset: paper
   dam_position: last
   shared_encoder: true
+  inverse_consistent_ego: true   # T_21 = inverse of T_12, both from the two ego calls (a departure: pipeline.inverse_consistent_poses)
   imagenet_weights: null   # path to a torchvision resnet18 state dict (the paper starts from ImageNet)
 train:
   phases: [1, 2, 3]

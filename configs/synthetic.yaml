@@ -20,6 +20,7 @@ model:
   preset: lite
   dam_position: last
   shared_encoder: true
+  inverse_consistent_ego: true   # T_21 = inverse of T_12, both from the two ego calls (a departure: pipeline.inverse_consistent_poses)
 train:
   phases: [1, 2, 3]
   epochs: [5, 2, 1]

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn as nn
 
-from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose
+from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import (
     INCONSISTENCY_THRESHOLD,
     PAPER_GAMMAS,
@@ -169,6 +169,24 @@ def _split_maps(maps: dict[str, torch.Tensor], n: int) -> list[dict[str, torch.T
     return [{name: parts[name][i] for name in maps} for i in range(n)]
 
 
+def inverse_consistent_poses(vectors: Mapping[Pair, torch.Tensor]) -> dict[Pair, torch.Tensor]:
+    """One motion per frame pair from both ego calls: `T_ab = vec2mat((v_ab - v_ba) / 2)`, `T_ba = T_ab^-1`.
+
+    vectors: {(a, b): [B,6] pose vector of `ego(I_a, D_a, I_b, D_b)`}, holding both orders of each pair
+    -> {(a, b): [B,4,4]}. A departure from the paper (whose footnote runs the two calls independently):
+    on the synthetic world the independent calls settle, early in phase 1, on the same forward motion for
+    both orders -- half the warps then go the wrong way and the residual branch later tries to absorb it.
+    With the antisymmetric combination the part of the output that ignores the frame order moves
+    nothing, so the network can only learn a motion and its inverse.
+    """
+    poses = {}
+    for a, b in vectors:
+        if (a, b) not in poses:
+            T = pose_vec2mat(0.5 * (vectors[(a, b)] - vectors[(b, a)]))
+            poses[(a, b)], poses[(b, a)] = T, invert_pose(T)
+    return poses
+
+
 class DacsacModel(nn.Module):
     """DepthNet + MotionNet and the two-stage forward of §3.1 (see the module docstring).
 
@@ -176,6 +194,9 @@ class DacsacModel(nn.Module):
     parameter when `learn_height_prior` (Struct2Depth and Insta-DM learn it; Insta-DM with 0.1 x the depth
     learning rate), a fixed buffer otherwise. `splat_upscale`: sub-pixel samples per side of the stage-1
     forward warp. `inconsistency_threshold`: D_diff below which a pixel counts as consistent (`consistent`).
+    `inverse_consistent_ego` (default True; a departure from the paper, see `_poses`): the two calls
+    `ego(I1, D1, I2, D2)` and `ego(I2, D2, I1, D1)` are combined into one motion and its exact inverse;
+    False runs them independently, as the paper's footnote does.
     """
 
     def __init__(
@@ -187,6 +208,7 @@ class DacsacModel(nn.Module):
         learn_height_prior: bool = True,
         splat_upscale: int = DEFAULT_SPLAT_UPSCALE,
         inconsistency_threshold: float = INCONSISTENCY_THRESHOLD,
+        inverse_consistent_ego: bool = True,
     ) -> None:
         super().__init__()
         if not height_prior > 0:
@@ -200,6 +222,7 @@ class DacsacModel(nn.Module):
             self.register_buffer("height_prior", prior)
         self.splat_upscale = splat_upscale
         self.inconsistency_threshold = inconsistency_threshold
+        self.inverse_consistent_ego = inverse_consistent_ego
 
     def forward(
         self,
@@ -281,9 +304,12 @@ class DacsacModel(nn.Module):
             return {(a, b): invert_pose(override[:, b]) @ override[:, a] for a, b in ordered}, {p: {} for p in ordered}
         a_idx, b_idx = [a for a, _ in ordered], [b for _, b in ordered]
         I_a, D_a = _frames(images, a_idx), _frames(depths, a_idx)
-        T = self.motion_net.ego(I_a, D_a, _frames(images, b_idx), _frames(depths, b_idx))
+        vectors = self.motion_net.ego_vector(I_a, D_a, _frames(images, b_idx), _frames(depths, b_idx))
         maps = _split_maps(self.motion_net.attention_maps("ego"), len(ordered))
-        return dict(zip(ordered, T.chunk(len(ordered)))), dict(zip(ordered, maps))
+        vec = dict(zip(ordered, vectors.chunk(len(ordered))))
+        if not self.inverse_consistent_ego:
+            return {p: pose_vec2mat(v) for p, v in vec.items()}, dict(zip(ordered, maps))
+        return inverse_consistent_poses(vec), dict(zip(ordered, maps))
 
     def _residual(
         self,

@@ -140,14 +140,25 @@ def instance_to_rgb(instance, image=None, alpha: float = 0.6) -> np.ndarray:
     return (1 - w) * base + w * colours
 
 
-def overlay_attention(image, attention, alpha: float = 0.5, cmap: str = "jet") -> np.ndarray:
-    """Attention map [h,w] (any size, e.g. a feature grid) upsampled bilinearly to the image, min-max
-    normalised and blended over it in `cmap`."""
+def overlay_attention(
+    image, attention, alpha: float = 0.5, cmap: str = "viridis", vmin: float | None = None, vmax: float | None = None
+) -> np.ndarray:
+    """Attention map [h,w] (any size, e.g. a feature grid) upsampled bilinearly to the image and blended over
+    it in `cmap`, from `vmin` to `vmax` (default: the upsampled map's range; pass the grid's range to match
+    an `add_colorbar`)."""
     rgb = to_rgb(image)
     a = torch.from_numpy(_map(attention, "attention"))[None, None]
     a = F.interpolate(a, size=rgb.shape[:2], mode="bilinear", align_corners=True)[0, 0].numpy()
-    heat = scalar_to_rgb(a, float(a.min()), float(a.max()) if a.max() > a.min() else float(a.min()) + 1.0, cmap)
+    vmin = float(a.min()) if vmin is None else vmin
+    vmax = float(a.max()) if vmax is None else vmax
+    heat = scalar_to_rgb(a, vmin, vmax if vmax > vmin else vmin + 1.0, cmap)
     return (1 - alpha) * rgb + alpha * heat
+
+
+def overlay_colormap(color=(1.0, 0.1, 0.1), alpha: float = 0.6, base: float = 0.5) -> mcolors.Colormap:
+    """The colours `overlay_mask` gives a mid-grey pixel for mask values 0..1: the key of an overlay."""
+    w = alpha * np.linspace(0.0, 1.0, 256)[:, None]
+    return mcolors.ListedColormap((1 - w) * base + w * np.asarray(color, dtype=np.float64))
 
 
 def draw_boxes(ax, boxes, color: str = "lime", labels: list[str] | None = None, linewidth: float = 1.5) -> None:
@@ -174,6 +185,26 @@ def show_image(ax, rgb, title: str | None = None) -> None:
         ax.set_title(title, fontsize=10)
 
 
+def add_colorbar(ax, cmap, vmin: float, vmax: float, label: str | None = None, ticks=None, ticklabels=None):
+    """A colour bar from `vmin` to `vmax`, as tall as the image on `ax` and just right of it; returns it.
+
+    It is an inset of `ax`, so it keeps the panel's size and follows its aspect (a bar made with
+    `fig.colorbar(..., ax=ax)` runs the height of the whole grid cell instead).
+    """
+    cmap = matplotlib.colormaps[cmap] if isinstance(cmap, str) else cmap
+    width = max(0.02, 0.08 * min(ax.get_data_ratio(), 0.75))  # about 8% of the image height, in axes widths
+    cax = ax.inset_axes([1.0 + 0.6 * width, 0.0, width, 1.0])
+    bar = ax.figure.colorbar(ScalarMappable(norm=mcolors.Normalize(vmin, vmax), cmap=cmap), cax=cax)
+    if ticks is not None:
+        bar.set_ticks(ticks)
+    if ticklabels is not None:
+        bar.set_ticklabels(ticklabels)
+    if label:
+        bar.set_label(label, fontsize=8)
+    bar.ax.tick_params(labelsize=7)
+    return bar
+
+
 def show_map(
     ax,
     x,
@@ -185,29 +216,81 @@ def show_map(
 ) -> None:
     """imshow a scalar map with a colour bar labelled `label` (e.g. a photometric error)."""
     a = _map(x, "map")
-    im = ax.imshow(a, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
+    vmin = float(a.min()) if vmin is None else vmin
+    vmax = float(a.max()) if vmax is None else vmax
+    ax.imshow(a, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
     ax.set_xticks([])
     ax.set_yticks([])
     if title:
         ax.set_title(title, fontsize=10)
-    bar = ax.figure.colorbar(im, ax=ax, fraction=0.025, pad=0.01)
-    if label:
-        bar.set_label(label, fontsize=8)
-    bar.ax.tick_params(labelsize=7)
+    add_colorbar(ax, cmap, vmin, vmax, label)
+
+
+def show_attention(ax, image, attention, title: str | None = None, alpha: float = 0.55, cmap: str = "viridis") -> None:
+    """A spatial softmax attention [h,w] (sums to 1) over the image (`overlay_attention`), with a colour bar in
+    multiples of the uniform attention 1/(h w): above 1 = looked at more than an average position."""
+    a = _map(attention, "attention")
+    a = a * a.size
+    lo, hi = float(a.min()), float(a.max())
+    hi = hi if hi > lo else lo + 1.0
+    show_image(ax, overlay_attention(image, a, alpha, cmap, lo, hi), title)
+    add_colorbar(ax, cmap, lo, hi, "attention / uniform")
+
+
+_METRES = [f * 10.0**e for e in range(-1, 2) for f in (1, 2, 5)] + [100.0]  # 0.1, 0.2, 0.5, 1, ..., 100 m
+
+
+def depth_ticks(vmax: float, min_gap: float = 0.12) -> list[float]:
+    """Depths (m) to mark on an inverse-depth colour bar from 0 to `vmax` (1/m): the 1-2-5 series from
+    0.1 to 100 m, near to far, each at least `min_gap` of the bar below the last one kept (far depths crowd
+    near 1/depth = 0)."""
+    if not vmax > 0:
+        raise ValueError(f"vmax must be positive, got {vmax}")
+    kept: list[float] = []
+    for m in _METRES:
+        if 1.0 / m <= vmax and (not kept or 1.0 / kept[-1] - 1.0 / m >= min_gap * vmax):
+            kept.append(m)
+    return kept
 
 
 def show_depth(
     ax, depth, title: str | None = None, vmax: float | None = None, colorbar: bool = True, cmap: str = "magma"
 ) -> None:
-    """Depth as `depth_to_rgb`, with a colour bar whose ticks read in metres."""
+    """Depth as `depth_to_rgb`, with a colour bar whose ticks read in metres (`depth_ticks`)."""
     d = _map(depth, "depth")
     vmax = depth_range(d)[1] if vmax is None else vmax
     show_image(ax, depth_to_rgb(d, vmax, cmap), title)
     if colorbar:
-        mappable = ScalarMappable(norm=mcolors.Normalize(0.0, vmax), cmap=cmap)
-        bar = ax.figure.colorbar(mappable, ax=ax, fraction=0.025, pad=0.01)
-        metres = np.array([m for m in (2, 5, 10, 20, 50, 100) if 1.0 / m <= vmax])
-        bar.set_ticks(1.0 / metres)
-        bar.set_ticklabels([f"{m:g}" for m in metres])
-        bar.set_label("depth (m)", fontsize=8)
-        bar.ax.tick_params(labelsize=7)
+        metres = depth_ticks(vmax)
+        add_colorbar(ax, cmap, 0.0, vmax, "depth (m)", [1.0 / m for m in metres], [f"{m:g}" for m in metres])
+
+
+def draw_motion_key(ax, plane: str = "xz", max_norm: float | None = None, unit: str = "m") -> None:
+    """The `motion_to_rgb` colour wheel as a small key right of the image on `ax`: hue = direction in `plane`
+    (right = +x, down = +z or +y), black centre = no motion, rim = `max_norm` (written above it when given)."""
+    if plane not in _PLANES:
+        raise ValueError(f"plane must be one of {sorted(_PLANES)}, got {plane!r}")
+    ratio = ax.get_data_ratio()  # image height / width
+    height = min(0.9, 0.36 / ratio)  # a square of 90% of a wide image's height, at most 36% of its width
+    key = ax.inset_axes([1.0 + 0.05 * ratio, 0.5 - height / 2, height * ratio, height])
+    key.imshow(color_wheel(64, "motion"), interpolation="bilinear")
+    key.set_axis_off()
+    key.text(66, 32, "+" + plane[0], fontsize=7, ha="left", va="center")
+    key.text(32, 66, "+" + plane[1], fontsize=7, ha="center", va="top")
+    if max_norm is not None:
+        key.text(32, -3, f"max {max_norm:.2g} {unit}", fontsize=7, ha="center", va="bottom")
+
+
+def show_motion(
+    ax, motion, title: str | None = None, plane: str = "xz", max_norm: float | None = None, key: bool = True
+) -> float:
+    """A 3D motion field as `motion_to_rgb`, with its colour key (`draw_motion_key`) unless `key` is False.
+
+    `max_norm` (m) is the norm at full colour, by default the field's largest; returns the one used.
+    """
+    rgb = motion_to_rgb(motion, plane, max_norm)  # checks the field; its default scale is the largest norm
+    scale = float(np.linalg.norm(_array(motion, "motion"), axis=0).max()) if max_norm is None else max_norm
+    show_image(ax, rgb, title)
+    if key:
+        draw_motion_key(ax, plane, scale)
+    return scale

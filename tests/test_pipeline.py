@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from dacsac_lite.data.synthetic import render_sequence
-from dacsac_lite.geometry import backproject, inverse_warp, invert_pose
+from dacsac_lite.geometry import backproject, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import geometric_loss, motion_consistency_loss, photometric_loss
 from dacsac_lite.pipeline import (
     LOSS_KEYS,
@@ -12,6 +12,7 @@ from dacsac_lite.pipeline import (
     LossOptions,
     default_pairs,
     gt_residual_overrides,
+    inverse_consistent_poses,
     objective,
 )
 from dacsac_lite.train.phases import LOSS_KEYS as PHASE_LOSS_KEYS
@@ -286,3 +287,25 @@ def test_cycle_consistency_is_small_for_the_true_fields_only(model, world):
     assert consistent < 0.02 and consistent < 0.25 * one_way, (consistent, one_way)
     _, terms = objective(truth, batch, {"mc": 1.0})
     assert terms["mc"] < 0.02
+
+
+def test_inverse_consistent_poses_by_hand():
+    """T_ab = vec2mat((v_ab - v_ba) / 2) and T_ba its inverse; an order-blind output moves nothing."""
+    forward = torch.tensor([[0.0, 0.0, -1.0, 0.0, 0.02, 0.0]])  # t = (0, 0, -1), small yaw
+    blind = torch.tensor([[0.3, 0.1, 0.8, 0.01, 0.0, 0.0]])  # the same for both orders
+    poses = inverse_consistent_poses({(0, 1): forward + blind, (1, 0): -forward + blind})
+    assert torch.allclose(poses[(0, 1)], pose_vec2mat(forward), atol=1e-6)
+    assert torch.allclose(poses[(0, 1)] @ poses[(1, 0)], torch.eye(4)[None], atol=1e-6)
+    same = inverse_consistent_poses({(0, 1): blind, (1, 0): blind})
+    assert torch.allclose(same[(0, 1)], torch.eye(4)[None]) and torch.allclose(same[(1, 0)], torch.eye(4)[None])
+
+
+def test_the_model_switch_between_consistent_and_independent_ego_calls():
+    torch.manual_seed(0)
+    batch = _random_batch(B=1)
+    for consistent in (True, False):
+        model = DacsacModel(preset="lite", inverse_consistent_ego=consistent).eval()
+        with torch.no_grad():
+            p = model(batch, residual_enabled=False).pair(0, 1)
+        product = p.T_1_to_2 @ p.T_2_to_1
+        assert torch.allclose(product, torch.eye(4)[None], atol=1e-5) == consistent

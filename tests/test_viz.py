@@ -108,6 +108,21 @@ def test_attention_overlay_upsamples_to_the_image():
     assert np.allclose(out[7, 7], cmap(1.0)[:3]) and np.allclose(out[0, 0], cmap(0.0)[:3])
 
 
+def test_attention_overlay_takes_a_fixed_range():
+    flat = torch.full((2, 2), 0.5)
+    out = viz.overlay_attention(torch.zeros(3, 2, 2), flat, alpha=1.0, vmin=0.0, vmax=1.0)
+    assert np.allclose(out, matplotlib.colormaps["viridis"](0.5)[:3])  # viridis is the default map
+
+
+def test_attention_colour_bar_counts_in_uniform_attention():
+    fig = Figure()
+    ax = fig.subplots()
+    viz.show_attention(ax, torch.zeros(3, 4, 4), torch.tensor([[0.1, 0.2], [0.3, 0.4]]), "ego")
+    (bar,) = ax.child_axes
+    assert np.allclose(bar.get_ylim(), (0.4, 1.6)) and bar.get_ylabel() == "attention / uniform"  # 4 positions
+    assert np.allclose(ax.images[0].get_array()[3, 3], 0.55 * np.array(matplotlib.colormaps["viridis"](1.0)[:3]))
+
+
 def test_draw_boxes_uses_half_open_pixels():
     fig = Figure()
     ax = fig.subplots()
@@ -126,15 +141,57 @@ def test_depth_colour_bar_reads_in_metres():
     fig = Figure()
     ax = fig.subplots()
     viz.show_depth(ax, torch.tensor([[[2.0, 10.0], [50.0, 100.0]]]), "depth", vmax=0.5)
-    bar = fig.axes[-1]
+    (bar,) = ax.child_axes
     labels = [t.get_text() for t in bar.get_yticklabels()]
-    assert labels == ["2", "5", "10", "20", "50", "100"] and bar.get_ylabel() == "depth (m)"
+    # 1-2-5 series at 1/m <= 0.5, each >= 0.12 * 0.5 = 0.06 (1/m) below the last kept: 20 m (0.1 - 0.05) and
+    # 100 m (0.02 - 0.01) would crowd their neighbours
+    assert labels == ["2", "5", "10", "50"] and bar.get_ylabel() == "depth (m)"
+    assert np.allclose(bar.get_yticks(), [0.5, 0.2, 0.1, 0.02])
+    assert viz.depth_ticks(0.08) == [20.0, 50.0, 100.0]  # gaps 0.03 and 0.01 >= 0.0096; the series ends at 100 m
+    assert viz.depth_ticks(5.0)[0] == 0.2  # monocular scale: depths below 1
+    with pytest.raises(ValueError, match="positive"):
+        viz.depth_ticks(0.0)
+
+
+def test_colour_bar_is_as_tall_as_the_image():
+    fig = Figure(figsize=(6, 2))
+    ax = fig.subplots()
+    viz.show_image(ax, torch.zeros(3, 10, 40))
+    bar = viz.add_colorbar(ax, "viridis", 0.0, 2.0, "metres")
+    fig.canvas.draw()
+    image, box = ax.get_window_extent(), bar.ax.get_window_extent()
+    assert np.isclose(box.height, image.height) and np.isclose(box.y0, image.y0) and box.x0 > image.x1
+    assert bar.ax.get_ylabel() == "metres" and bar.ax.get_ylim() == (0.0, 2.0)
+
+
+def test_overlay_colormap_is_the_key_of_overlay_mask():
+    cmap = viz.overlay_colormap((1.0, 0.0, 0.0), alpha=0.5)
+    grey = torch.full((3, 1, 2), 0.5)
+    blended = viz.overlay_mask(grey, torch.tensor([[0.0, 1.0]]), color=(1.0, 0.0, 0.0), alpha=0.5)
+    assert np.allclose(cmap(0.0)[:3], blended[0, 0]) and np.allclose(cmap(1.0)[:3], [0.75, 0.25, 0.25])
+    assert np.allclose(cmap(1.0)[:3], blended[0, 1])
+
+
+def test_show_motion_scales_to_the_field_and_adds_its_key():
+    m = torch.zeros(3, 4, 8)
+    m[0, 1, 2] = 0.5  # +x, the largest norm: full red
+    m[2, 2, 3] = 0.25  # +z at half the largest: half value
+    fig = Figure()
+    ax = fig.subplots()
+    assert viz.show_motion(ax, m, "residual") == 0.5
+    shown = ax.images[0].get_array()
+    assert np.allclose(shown[1, 2], [1.0, 0.0, 0.0]) and np.allclose(shown[2, 3], [0.25, 0.5, 0.0])
+    (key,) = ax.child_axes
+    assert sorted(t.get_text() for t in key.texts) == ["+x", "+z", "max 0.5 m"]
+    assert viz.show_motion(fig.subplots(), m, max_norm=1.0, key=False) == 1.0
+    with pytest.raises(ValueError, match="plane"):
+        viz.draw_motion_key(ax, "yz")
 
 
 def test_show_map_labels_its_colour_bar():
     fig = Figure()
     ax = fig.subplots()
     viz.show_map(ax, np.eye(3), "error", vmin=0, vmax=1, label="abs error")
-    assert fig.axes[-1].get_ylabel() == "abs error" and ax.get_title() == "error"
+    assert ax.child_axes[0].get_ylabel() == "abs error" and ax.get_title() == "error"
     with pytest.raises(ValueError, match=r"\[H,W\]"):
         viz.show_map(ax, np.zeros((2, 2, 2)))

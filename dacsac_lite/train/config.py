@@ -46,6 +46,7 @@ class ModelConfig:
     dam_position: str = "last"  # "last", "every" or "none" (no DAM: ablations A1/A2)
     shared_encoder: bool = True
     imagenet_weights: str | None = None  # torchvision-format ResNet18 state dict file, never downloaded
+    inverse_consistent_ego: bool = True  # one motion and its inverse from both ego calls (`pipeline.inverse_consistent_poses`)
 
 
 @dataclass

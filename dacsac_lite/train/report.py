@@ -1,8 +1,9 @@
 """Pictures of a trained model on one validation snippet next to the synthetic world's ground truth.
 
 Rows: the inputs (target with its boxes, source), depth (prediction median-scaled to the ground truth,
-and the ground truth), residual motion of the pair source -> target (x-z plane, one colour scale), and
-motion segmentation (CSAC inlier scores of the best foreground hypothesis, §4.4, and the moving cars).
+and the ground truth), residual motion of the pair source -> target (x-z plane; each field at full colour at its
+largest norm, with the colour key), and motion segmentation (CSAC inlier scores of the best foreground
+hypothesis, §4.4, with their colour bar, and the moving cars).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
 from dacsac_lite import viz
 from dacsac_lite.csac import motion_segmentation
@@ -72,7 +74,7 @@ def predict_snippet(model: DacsacModel, batch: Mapping, residual_enabled: bool =
 
 def plot_report(pred: SnippetPrediction, title: str = "", path: str | Path | None = None) -> Figure:
     """The 4 x 2 picture of the module docstring; saved to `path` when given."""
-    fig = Figure(figsize=(10, 8.2))
+    fig = Figure(figsize=(11, 6.6))
     ax = fig.subplots(4, 2)
     viz.show_image(ax[0, 0], pred.target_image, f"target, {len(pred.boxes)} boxes")
     viz.draw_boxes(ax[0, 0], pred.boxes)
@@ -80,12 +82,14 @@ def plot_report(pred: SnippetPrediction, title: str = "", path: str | Path | Non
     vmax = viz.depth_range(pred.gt_depth)[1]
     viz.show_depth(ax[1, 0], pred.depth, "predicted depth (median-scaled)", vmax=vmax)
     viz.show_depth(ax[1, 1], pred.gt_depth, "ground-truth depth", vmax=vmax)
-    scale = max(float(pred.gt_residual.norm(dim=0).max()), float(pred.residual.norm(dim=0).max()), 1e-6)
-    viz.show_image(ax[2, 0], viz.motion_to_rgb(pred.residual, "xz", scale), f"predicted residual motion (max {scale:.2f})")
-    viz.show_image(ax[2, 1], viz.motion_to_rgb(pred.gt_residual, "xz", scale), "ground-truth residual motion")
+    for col, (field, name) in enumerate(((pred.residual, "predicted"), (pred.gt_residual, "ground-truth"))):
+        viz.show_motion(ax[2, col], field, f"{name} residual motion", plane="xz")
     viz.show_image(ax[3, 0], viz.overlay_mask(pred.target_image, pred.inliers[0]),
                    f"CSAC inliers (segmentation IoU {pred.motion_iou:.2f})")
+    viz.add_colorbar(ax[3, 0], viz.overlay_colormap(), 0.0, 1.0, "inlier score")
     viz.show_image(ax[3, 1], viz.overlay_mask(pred.target_image, pred.gt_moving[0].float()), "moving cars (ground truth)")
+    ax[3, 1].legend(handles=[Patch(color=viz.overlay_colormap()(1.0), label="moving")], loc="upper left",
+                    bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
     if title:
         fig.suptitle(title, fontsize=12)
     fig.tight_layout()

@@ -51,7 +51,7 @@ def build_model(cfg: Config) -> DacsacModel:
     depth = DepthNet(preset=m.preset, pretrained=m.imagenet_weights)
     motion = MotionNet(preset=m.preset, dam_position=m.dam_position, shared_encoder=m.shared_encoder,
                        pretrained=m.imagenet_weights)
-    return DacsacModel(depth, motion, preset=m.preset)
+    return DacsacModel(depth, motion, preset=m.preset, inverse_consistent_ego=m.inverse_consistent_ego)
 
 
 def build_dataset(cfg: Config, split: str, train: bool) -> SequenceFolder:
