@@ -159,13 +159,11 @@ def _score_parts(residual, depth, boxes, num_hypotheses: int):
     """The inputs of the score stage (Algorithm 1, lines 10-11) and a function running only that stage."""
     B, _, H, W = residual.shape
     px = csac.box_pixels(boxes, H, W, residual.device)
-    layout = csac.set_layout(csac.otsu_foreground(depth.reshape(-1)[px.pixel], px), px)
-    blocks = csac.make_blocks(layout.order, layout.count)
-    motion = residual.permute(0, 2, 3, 1).reshape(-1, 3)
-    q = csac.axis_major(motion[px.pixel[blocks.rows]])
-    rows, _ = csac.draw_hypotheses(layout, num_hypotheses, torch.Generator(device=residual.device).manual_seed(0))
-    hyp = motion[px.pixel[rows]]
-    return px, layout, blocks, q, hyp, lambda: csac.hypothesis_scores(q, blocks.present, blocks.set_of, hyp, 30.0, 0.2)
+    blocks = csac.set_blocks(csac.otsu_foreground(depth.reshape(-1)[px.pixel], px), px)
+    q = csac.gather_vectors(residual, blocks.pixel)
+    gen = torch.Generator(device=residual.device).manual_seed(0)
+    hyp = csac.gather_vectors(residual, csac.draw_hypotheses(blocks, num_hypotheses, gen)[0])
+    return px, blocks, q, hyp, lambda: csac.hypothesis_scores(q, blocks.present, blocks.set_of, hyp, 30.0, 0.2)
 
 
 def _floor_pass(entries: int, device: str):
@@ -183,7 +181,7 @@ def speed(height: int, width: int, args) -> dict:
     """Times, speed-ups and peak memory at one image size."""
     residual, depth, boxes = make_scene(args.batch, height, width, args.boxes, seed=0)
     N = args.num_hypotheses
-    px, layout, blocks, q, hyp, score_stage = _score_parts(residual, depth, boxes, N)
+    px, blocks, q, hyp, score_stage = _score_parts(residual, depth, boxes, N)
     entries = int(blocks.present.sum()) * N
     cases = {
         "reference_loop_cpu": lambda: _reference_call(residual, depth, boxes, N),
@@ -200,7 +198,7 @@ def speed(height: int, width: int, args) -> dict:
         "batch": args.batch,
         "boxes_per_image": args.boxes,
         "box_pixels": int(px.count.sum()),
-        "sets": int(len(layout.count)),
+        "sets": int(len(blocks.count)),
         "num_hypotheses": N,
         "score_entries": entries,
         "times": times,
@@ -261,8 +259,8 @@ def num_queries_effect(args) -> list[dict]:
     """
     residual, depth, boxes = make_scene(args.batch, args.sizes[0][0], args.sizes[0][1], args.boxes, seed=2)
     N = args.num_hypotheses
-    _, layout, blocks, q, _, _ = _score_parts(residual, depth, boxes, N)
-    nonempty = layout.count > 0
+    _, blocks, q, _, _ = _score_parts(residual, depth, boxes, N)
+    nonempty = blocks.count > 0
     is_bg = torch.arange(len(nonempty)) % 2 == 1
     kinds = {"fg": nonempty & ~is_bg, "bg": nonempty & is_bg}
 
@@ -304,7 +302,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(args.threads)
     args.batch, args.boxes, args.num_hypotheses = 4, 8, csac.DEFAULT_NUM_HYPOTHESES
     args.sizes = [(64, 208)] if args.quick else [(128, 416), (256, 832)]
-    args.repeats = 1 if args.quick else 3
+    args.repeats = 1 if args.quick else 5
     args.seeds = 3 if args.quick else 20
     args.scenes = 1 if args.quick else 3
     args.tradeoff = [8, 32] if args.quick else [8, 16, 32, 64, 128]

@@ -11,12 +11,15 @@ How the batch is laid out (no Python loop over boxes or hypotheses):
 - every pixel of every box is one row of a packed list of `P` box pixels, box after box, row-major inside a
   box (a pixel in two boxes is two rows); `P` is "the number of box pixels in the batch" that normalises
   the loss; Otsu's split runs on this list with one histogram per box;
-- box `k` owns two sets, foreground `2k` and background `2k + 1`; the rows of each set, in their order in
-  the box, are cut into blocks of `BLOCK` rows of one set (the last block of a set padded and masked), so
-  every per-set computation is a broadcast of one vector per block against `[blocks, BLOCK]` vectors;
+- box `k` owns two sets, foreground `2k` and background `2k + 1`; a counting sort (cumulative sums, no
+  sort, no padding to the largest set) puts the rows of each set, in their order in the box, into blocks of
+  `BLOCK` slots of one set (only the last block of a set is padded, and masked), so every per-set computation
+  is a broadcast of one vector per block against `[blocks, BLOCK]` vectors;
+- motion vectors are gathered once from `residual` and kept axis by axis (`[3, ...]` storage seen as
+  `[..., 3]`), so that the broadcasts of Eq. 3 read contiguous memory;
 - hypotheses are a dense `[sets, M]` table; the scores of a chunk of blocks are one `[blocks, M, BLOCK]`
   tensor, summed over the block (a batched mat-vec) and added to the block's set. Chunks bound the memory
-  of that, the only quadratic part, to about `chunk_size` score entries at a time.
+  of that, the only quadratic part, to about `chunk_size` score entries at a time (Eq. 4 runs in place).
 
 Conventions and edge cases (all finite, all differentiable in `residual`):
 
@@ -50,7 +53,7 @@ EPS = 1e-3  # scene units: lower bound of |v_h| per axis (Eq. 3) and of |v_bar| 
 OTSU_BINS = 256  # histogram bins of Otsu's method, as kornia.filters.otsu_threshold
 BLOCK = 64  # query vectors per block of the score computation
 DEFAULT_NUM_HYPOTHESES = 32  # chosen from the measurement in benchmarks/bench_csac.py (see csac_loss)
-DEFAULT_CHUNK_SIZE = 2**16  # score entries ([blocks, hypotheses, BLOCK]) computed at a time
+DEFAULT_CHUNK_SIZE = 2**18  # score entries ([blocks, hypotheses, BLOCK]) computed at a time (measured)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -60,24 +63,35 @@ DEFAULT_CHUNK_SIZE = 2**16  # score entries ([blocks, hypotheses, BLOCK]) comput
 
 def inlier_score(x: torch.Tensor, alpha: float = 30.0, beta: float = 0.2) -> torch.Tensor:
     """Eq. 4, soft inlier count: `1 - sigmoid(alpha * (x - beta))`, computed as `sigmoid(-alpha * (x - beta))`."""
-    return (x - beta).mul_(-alpha).sigmoid_()
+    return inlier_score_(x.clone(), alpha, beta)
+
+
+def inlier_score_(x: torch.Tensor, alpha: float = 30.0, beta: float = 0.2) -> torch.Tensor:
+    """Eq. 4 in place, overwriting `x` (for temporaries: no new memory for the largest tensors) -> x."""
+    return x.sub_(beta).mul_(-alpha).sigmoid_()
 
 
 def relative_l1(v_h: torch.Tensor, v_q: torch.Tensor, eps: float = EPS) -> torch.Tensor:
     """Eq. 3 distance `|(v_h - v_q) / v_h|_1`: vectors [...,3] (broadcast) -> [...].
 
-    Summed over the 3 translation axes, each axis divided by `max(|v_h|, eps)` of that axis.
+    Summed over the 3 translation axes, each axis divided by `max(|v_h|, eps)` of that axis (as a product with
+    its reciprocal, computed once per hypothesis: `v_h` is the small side of the broadcast).
     """
-    scale = v_h.abs().clamp_min(eps)
-    x = (v_h[..., 0] - v_q[..., 0]).abs() / scale[..., 0]
+    inverse_scale = v_h.abs().clamp_min(eps).reciprocal()
+    x = (v_h[..., 0] - v_q[..., 0]).abs_().mul_(inverse_scale[..., 0])
     for a in (1, 2):
-        x = x.addcdiv_((v_h[..., a] - v_q[..., a]).abs(), scale[..., a])  # in place: one pass less per axis
+        x.addcmul_((v_h[..., a] - v_q[..., a]).abs_(), inverse_scale[..., a])  # in place: no temporary
     return x
 
 
 def magnitude(v: torch.Tensor) -> torch.Tensor:
-    """Euclidean magnitude `|v|` of vectors [...,3] -> [...] (gradient 0 at the zero vector)."""
-    return torch.linalg.vector_norm(v, dim=-1)
+    """Euclidean magnitude `|v|` of vectors [...,3] -> [...] (gradient 0 at the zero vector).
+
+    `sqrt(max(v . v, tiny))`: the clamp makes the gradient 0 (not NaN) at the zero vector, whose magnitude is
+    then `sqrt(tiny)` (1e-19 in float32) instead of 0. A sum of squares, not `torch.linalg.vector_norm`,
+    which reduces 3-vectors stored axis by axis (see `gather_vectors`) about 10x slower on CPU.
+    """
+    return v.square().sum(-1).clamp_min(torch.finfo(v.dtype).tiny).sqrt()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -138,8 +152,8 @@ def box_pixels(boxes: list[torch.Tensor], height: int, width: int, device: torch
 
 
 def per_row(table: torch.Tensor, px: BoxPixels) -> torch.Tensor:
-    """Repeat a per-box table [K,...] over the box's packed rows (rows are box-major) -> [P,...]."""
-    return torch.repeat_interleave(table, px.count, dim=0, output_size=len(px.pixel))
+    """Look up a per-box table [K,...] for every packed row -> [P,...]."""
+    return table.index_select(0, px.box)
 
 
 def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -> torch.Tensor:
@@ -151,7 +165,7 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
     cannot be split (one pixel, constant depth) has no background, so it is all foreground here. kornia's
     function thresholds planes of one common size (an `[n, N]` row per plane); boxes differ in size, padding
     would put the pad values into the histograms, and one call per box is the Python loop this module avoids.
-    So this is the same method on the packed layout, one histogram per box by `index_add_`; the tests check it
+    So this is the same method on the packed layout, one histogram per box by `bincount`; the tests check it
     against kornia box by box (foreground here = not kornia's `x > threshold`).
     """
     d, K = depth.detach(), len(px.count)
@@ -159,8 +173,8 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
     hi = d.new_full((K,), float("-inf")).scatter_reduce(0, px.box, d, "amax")
     width = hi - lo
     width = torch.where(width > 0, width, torch.ones_like(width))
-    bin_of = (((d - per_row(lo, px)) * bins) / per_row(width, px)).long().clamp(0, bins - 1)
-    hist = d.new_zeros(K * bins).index_add_(0, px.box * bins + bin_of, torch.ones_like(d)).view(K, bins)
+    bin_of = (d - per_row(lo, px)).mul_(bins).div_(per_row(width, px)).long().clamp_(0, bins - 1)
+    hist = torch.bincount(torch.add(bin_of, px.box, alpha=bins), minlength=K * bins).view(K, bins).to(d.dtype)
     hist = hist / hist.sum(1, keepdim=True)
     level = torch.arange(bins, device=d.device, dtype=d.dtype)
     w0 = torch.cumsum(hist, 1)[:, :-1]  # weight of the near class of the split after each bin
@@ -177,66 +191,72 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
 
 
 # ----------------------------------------------------------------------------------------------
-# The fg/bg sets and their blocks (Algorithm 1, lines 4-5)
+# The fg/bg sets in blocks (Algorithm 1, lines 4-5)
 # ----------------------------------------------------------------------------------------------
 
 
 @dataclass
-class SetLayout:
-    """The fg/bg sets of the packed box pixels: set `2k` = foreground of box k, `2k + 1` = its background."""
-
-    set_of: torch.Tensor  # [P] long: set of each packed row
-    count: torch.Tensor  # [S] long: rows per set (S = 2K)
-    order: torch.Tensor  # [P] long: packed rows grouped by set, in row order inside each set
-    offset: torch.Tensor  # [S] long: where each set starts in `order`
-
-
-def set_layout(is_fg: torch.Tensor, px: BoxPixels) -> SetLayout:
-    """Algorithm 1, lines 4-5: the foreground and background motion sets of every box.
-
-    `order` is a stable sort of the rows by set, computed as a counting sort (cumulative sums): a row's place
-    is the number of rows of earlier sets plus the number of earlier rows of its own set.
-    """
-    fg = is_fg.long()
-    fg_count = torch.zeros_like(px.count).index_add_(0, px.box, fg)
-    bg_count = px.count - fg_count
-    count = torch.stack([fg_count, bg_count], 1).view(-1)
-    fg_before = torch.cumsum(fg, 0) - fg  # fg rows before each row, over the whole packed list
-    bg_before = torch.arange(len(fg), device=fg.device) - fg_before
-    place = torch.where(
-        is_fg,
-        fg_before + per_row(torch.cumsum(bg_count, 0) - bg_count, px),
-        bg_before + per_row(torch.cumsum(fg_count, 0), px),
-    )
-    order = torch.empty_like(place).scatter_(0, place, torch.arange(len(place), device=place.device))
-    return SetLayout(2 * px.box + 1 - fg, count, order, torch.cumsum(count, 0) - count)
-
-
-@dataclass
 class Blocks:
-    """Rows grouped by set and cut into blocks of `BLOCK` rows of one set, the last block of a set padded."""
+    """Rows of sets in blocks of `BLOCK` slots of one set: set `s` fills slots `first[s]` .. `first[s] + count[s] - 1`.
 
-    rows: torch.Tensor  # [nb, BLOCK] long: packed row of each slot (padding repeats a real row)
+    Set `2k` = foreground of box k, `2k + 1` = its background; the last block of a set is padded (padding slots
+    hold a real pixel, masked by `present`).
+    """
+
+    pixel: torch.Tensor  # [nb, BLOCK] long: flat pixel `b*H*W + v*W + u` of each slot
     present: torch.Tensor  # [nb, BLOCK] bool: False on padding
     set_of: torch.Tensor  # [nb] long: set of each block
+    count: torch.Tensor  # [S] long: rows of each set
+    first: torch.Tensor  # [S] long: slot of the first row of each set (slots = blocks.pixel.view(-1))
 
 
-def make_blocks(rows: torch.Tensor, count: torch.Tensor) -> Blocks:
-    """Cut rows [Q] grouped by set, `count` [S] rows per set, into blocks of `BLOCK` rows of one set."""
+def block_grid(count: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Blocks for sets of `count` [S] rows -> (set of each block [nb], row of its set in each slot [nb, BLOCK],
+    present [nb, BLOCK], first slot of each set [S])."""
     n_blocks = (count + BLOCK - 1) // BLOCK
-    set_of = torch.repeat_interleave(torch.arange(len(count), device=count.device), n_blocks)
     first_block = torch.cumsum(n_blocks, 0) - n_blocks
-    slot = (torch.arange(len(set_of), device=count.device) - first_block[set_of])[:, None] * BLOCK
-    slot = slot + torch.arange(BLOCK, device=count.device)  # [nb, BLOCK] place inside the set
-    present = slot < count[set_of][:, None]
-    start = (torch.cumsum(count, 0) - count)[set_of][:, None]
-    where = (start + slot).clamp(max=max(len(rows) - 1, 0))
-    return Blocks(rows.index_select(0, where.view(-1)).view(-1, BLOCK), present, set_of)
+    set_of = torch.repeat_interleave(torch.arange(len(count), device=count.device), n_blocks)
+    place = (torch.arange(len(set_of), device=count.device) - first_block[set_of])[:, None] * BLOCK
+    place = place + torch.arange(BLOCK, device=count.device)
+    return set_of, place, place < count[set_of][:, None], first_block * BLOCK
 
 
-def axis_major(v: torch.Tensor) -> torch.Tensor:
-    """The same vectors [...,3] stored axis by axis, so that `v[..., a]` is contiguous (faster broadcasts)."""
-    return v.movedim(-1, 0).contiguous().movedim(0, -1)
+def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
+    """Algorithm 1, lines 4-5: the foreground and background motion sets of every box, in blocks.
+
+    The rows of each set keep their order in the box (a stable counting sort, by cumulative sums): a row's
+    slot is its set's first slot plus the number of earlier rows of its set in the box.
+    """
+    fg = is_fg.long()
+    fg_before = torch.cumsum(fg, 0).sub_(fg)  # [P] fg rows before each row, over the whole packed list
+    bg_before = torch.arange(len(fg), device=fg.device).sub_(fg_before)
+    start = torch.cumsum(px.count, 0) - px.count  # [K] first row of each box (boxes are never empty)
+    last = start + px.count - 1
+    fg_count = fg_before[last] + fg[last] - fg_before[start]
+    count = torch.stack([fg_count, px.count - fg_count], 1).view(-1)
+    set_of, _, present, first = block_grid(count)
+    base = first - torch.stack([fg_before[start], bg_before[start]], 1).view(-1)  # [S]
+    set_index = per_row(2 * torch.arange(len(px.count), device=fg.device) + 1, px).sub_(fg)  # bg 2k + 1, fg 2k
+    slot = base.index_select(0, set_index).add_(torch.where(is_fg, fg_before, bg_before))
+    pixel = px.pixel.new_zeros(present.numel()).scatter_(0, slot, px.pixel).view_as(present)
+    return Blocks(pixel, present, set_of, count, first)
+
+
+def gather_vectors(residual: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:
+    """The motion vectors of residual [B,3,H,W] at flat pixels `b*H*W + v*W + u` [...] -> [...,3].
+
+    Stored axis by axis (a view of a `[3, ...]` tensor), so that each `v[..., a]` is contiguous: the
+    broadcasts of Eq. 3 run over contiguous memory. Differentiable in `residual`.
+    """
+    _, _, H, W = residual.shape
+    axis0 = torch.add(pixel, pixel // (H * W), alpha=2 * H * W)  # axis 0 of the pixel in residual.view(-1)
+    index = axis0 + torch.arange(0, 3 * H * W, H * W, device=pixel.device).view(3, *([1] * pixel.dim()))
+    return residual.reshape(-1).index_select(0, index.view(-1)).view(3, *pixel.shape).movedim(0, -1)
+
+
+def select_blocks(v: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """`v[index]` for vectors [n,...,3] stored axis by axis (as `gather_vectors` gives), keeping that storage."""
+    return v.movedim(-1, 0)[:, index].movedim(0, -1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -252,15 +272,21 @@ def _uniform_index(count: torch.Tensor, size: tuple[int, ...], generator: torch.
     return torch.minimum((u * top).long(), (top - 1).clamp_min(0))
 
 
+def _slot_pixel(blocks: Blocks, set_index: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+    """Pixel of row `local` of set `set_index` (same shapes) -> long, same shape (clamped to the slots)."""
+    slot = blocks.first.index_select(0, set_index.reshape(-1)).view_as(set_index) + local
+    return blocks.pixel.view(-1)[slot.clamp(max=max(blocks.pixel.numel() - 1, 0))]
+
+
 def draw_hypotheses(
-    layout: SetLayout, num_hypotheses: int | None, generator: torch.Generator | None = None
+    blocks: Blocks, num_hypotheses: int | None, generator: torch.Generator | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Algorithm 1, line 9: hypotheses of every set -> (packed row of each hypothesis [S,M], valid [S,M]).
+    """Algorithm 1, line 9: hypotheses of every set -> (pixel of each hypothesis [S,M], valid [S,M]).
 
     `num_hypotheses` draws per set, uniformly with replacement (each iteration of the loop draws anew);
     `None` takes every vector of the set once, in order (M = the largest set; missing ones are invalid).
     """
-    count = layout.count
+    count = blocks.count
     if num_hypotheses is None:
         largest = max(int(count.max()) if len(count) else 0, 1)
         local = torch.arange(largest, device=count.device).expand(len(count), -1)
@@ -268,26 +294,24 @@ def draw_hypotheses(
     else:
         local = _uniform_index(count, (num_hypotheses,), generator)
         valid = (count > 0)[:, None].expand_as(local)
-    position = (layout.offset[:, None] + local).clamp(max=max(len(layout.order) - 1, 0))
-    return layout.order[position], valid
+    sets = torch.arange(len(count), device=count.device)[:, None].expand_as(local)
+    return _slot_pixel(blocks, sets, local), valid
 
 
-def draw_queries(
-    layout: SetLayout, num_queries: int, generator: torch.Generator | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Query vectors for an estimate of the Eq. 3 sums -> (packed rows [Q] grouped by set, count [S]).
+def draw_queries(blocks: Blocks, num_queries: int, generator: torch.Generator | None = None) -> Blocks:
+    """Query vectors for an estimate of the Eq. 3 sums, in blocks of their own -> Blocks.
 
     Sets larger than `num_queries` are scored on `num_queries` vectors drawn uniformly with replacement (an
     unbiased estimate of the mean inlier score, which ranks the hypotheses of a set as the exact sum does,
     in expectation); smaller sets use every vector.
     """
-    count = layout.count
-    q_count = count.clamp(max=num_queries)
-    q_set = torch.repeat_interleave(torch.arange(len(count), device=count.device), q_count)
-    in_order = torch.arange(len(q_set), device=count.device) - (torch.cumsum(q_count, 0) - q_count)[q_set]
-    set_size = count.index_select(0, q_set)
-    local = torch.where(set_size > num_queries, _uniform_index(set_size, (), generator), in_order)
-    return layout.order.index_select(0, layout.offset.index_select(0, q_set) + local), q_count
+    count = blocks.count.clamp(max=num_queries)
+    set_of, place, present, first = block_grid(count)
+    set_size = blocks.count[set_of][:, None].expand_as(place)[present]  # one entry per query, grouped by set
+    drawn = torch.where(set_size > num_queries, _uniform_index(set_size, (), generator), place[present])
+    local = place.masked_scatter(present, drawn)
+    pixel = _slot_pixel(blocks, set_of[:, None].expand_as(place), local)
+    return Blocks(pixel, present, set_of, count, first)
 
 
 def hypothesis_scores(
@@ -302,19 +326,30 @@ def hypothesis_scores(
 ) -> torch.Tensor:
     """Eq. 3 and Algorithm 1, lines 10-11: the score `S_i` of every hypothesis of every set -> [S,M].
 
-    q [nb,BLOCK,3] query vectors in blocks of one set, present [nb,BLOCK], block_set [nb], hypotheses [S,M,3].
-    A chunk of blocks is scored as one `[blocks, M, BLOCK]` tensor, summed over BLOCK and added to its sets.
+    q [nb,BLOCK,3] query vectors in blocks of one set, present [nb,BLOCK], block_set [nb], hypotheses [S,M,3]
+    (both fastest stored axis by axis, as `gather_vectors` gives them). A chunk of blocks is scored as one
+    `[blocks, M, BLOCK]` tensor (Eq. 4 in place on it), summed over BLOCK and added to its sets.
     """
     S, M, _ = hypotheses.shape
     weight = present.to(q.dtype).unsqueeze(-1)  # [nb, BLOCK, 1]: 0 on padding
+    per_block_hypotheses = select_blocks(hypotheses, block_set)  # [nb, M, 3]
     scores = q.new_zeros(S, M)
     step = max(1, chunk_size // (M * BLOCK))
     for lo in range(0, len(block_set), step):
-        sets = block_set[lo : lo + step]
-        x = relative_l1(hypotheses.index_select(0, sets)[:, :, None, :], q[lo : lo + step, None, :, :], eps)
-        per_block = torch.bmm(inlier_score(x, alpha, beta), weight[lo : lo + step]).squeeze(-1)  # sum over BLOCK
-        scores.index_add_(0, sets, per_block)
+        x = relative_l1(per_block_hypotheses[lo : lo + step, :, None, :], q[lo : lo + step, None, :, :], eps)
+        per_block = torch.bmm(inlier_score_(x, alpha, beta), weight[lo : lo + step]).squeeze(-1)  # sum over BLOCK
+        scores.index_add_(0, block_set[lo : lo + step], per_block)
     return scores
+
+
+def block_scores(
+    q: torch.Tensor, present: torch.Tensor, hypothesis: torch.Tensor, alpha: float, beta: float, eps: float = EPS
+) -> torch.Tensor:
+    """Eqs. 3-4: the inlier score of every vector of a block under one hypothesis per block -> [nb,BLOCK].
+
+    q [nb,BLOCK,3], present [nb,BLOCK] (scores 0 on padding), hypothesis [nb,3].
+    """
+    return inlier_score_(relative_l1(hypothesis[:, None, :], q, eps), alpha, beta).mul_(present)
 
 
 def refine(q: torch.Tensor, weight: torch.Tensor, block_set: torch.Tensor, best: torch.Tensor) -> torch.Tensor:
@@ -326,7 +361,7 @@ def refine(q: torch.Tensor, weight: torch.Tensor, block_set: torch.Tensor, best:
     """
     S = len(best)
     total = best.new_zeros(S).index_add_(0, block_set, weight.sum(1))
-    weighted = best.new_zeros(S, 3).index_add_(0, block_set, torch.bmm(weight[:, None, :], q).squeeze(1))
+    weighted = best.new_zeros(S, 3).index_add_(0, block_set, (weight.unsqueeze(-1) * q).sum(1))
     mean = weighted / total.clamp_min(torch.finfo(best.dtype).tiny)[:, None]
     return torch.where((total > 0)[:, None], mean, best)
 
@@ -334,6 +369,29 @@ def refine(q: torch.Tensor, weight: torch.Tensor, block_set: torch.Tensor, best:
 # ----------------------------------------------------------------------------------------------
 # The penalty (Eq. 5) and the whole loss
 # ----------------------------------------------------------------------------------------------
+
+
+class _Eq5Penalty(torch.autograd.Function):
+    """Eq. 5 with its gradient in closed form: a few passes over the vectors instead of autograd's ~15 steps.
+
+    With m = |v_q|, gap = side * (|v_bar| - m) and p = sigmoid(alpha * (max(gap, 0) - beta)) = 1 - F(gap):
+    dp/dv_q = -alpha * p * (1 - p) * side * [gap >= 0] * v_q / m  (0 where the hinge is closed, and at v_q = 0).
+    """
+
+    @staticmethod
+    def forward(ctx, v: torch.Tensor, m_bar: torch.Tensor, side: torch.Tensor, alpha: float, beta: float):
+        m = magnitude(v)
+        gap = (m_bar - m) * side
+        p = gap.clamp_min(0.0).sub_(beta).mul_(alpha).sigmoid_()  # = 1 - F(gap), without float32 cancellation
+        ctx.save_for_backward(v, m, gap, p, side)
+        ctx.alpha = alpha
+        return p
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        v, m, gap, p, side = ctx.saved_tensors
+        coef = (1 - p).mul_(p).mul_(grad).mul_(gap >= 0).mul_(side * -ctx.alpha).div_(m)
+        return (coef.unsqueeze(-1) * v).sum_to_size(v.shape), None, None, None, None
 
 
 def contrastive_penalty(
@@ -346,8 +404,7 @@ def contrastive_penalty(
     """
     m_bar = refined_magnitude.detach()
     side = torch.where(is_fg, 1.0, -1.0) / m_bar.clamp_min(eps)  # fg: (|v_f| - |v_q|)/|v_f|, bg: the opposite
-    gap = (m_bar - magnitude(v)) * side
-    return torch.sigmoid(alpha * (gap.clamp_min(0.0) - beta))  # = 1 - F(gap), without float32 cancellation
+    return _Eq5Penalty.apply(v, m_bar, side, alpha, beta)
 
 
 @dataclass
@@ -407,12 +464,12 @@ def csac_loss(
     Default `num_hypotheses = 32` (the paper does not give it): the smallest count whose loss spread over
     generator seeds and gap to the exhaustive loss are both below 3 %. Measured by benchmarks/bench_csac.py on
     3 scenes of 4 images x 8 car-like boxes at 416x128, 20 seeds each (relative std of the loss, mean relative
-    gap to the exhaustive loss, CPU time of forward + backward, 1 thread):
-    8: 10.8 %, 13.9 %, 19 ms; 16: 5.8 %, 5.7 %, 23 ms; 32: 2.5 %, 2.4 %, 30 ms; 64: 1.6 %, 1.9 %, 52 ms;
-    128: 0.9 %, 1.2 %, 78 ms. Beyond 32 the spread falls slowly while the score stage grows linearly.
+    gap to the exhaustive loss, CPU time of forward + backward relative to 32 hypotheses, 1 thread):
+    8: 10.8 %, 13.9 %, 0.64; 16: 5.8 %, 5.7 %, 0.74; 32: 2.5 %, 2.4 %, 1; 64: 1.6 %, 1.9 %, 1.56;
+    128: 0.9 %, 1.2 %, 2.45. Beyond 32 the spread falls slowly while the score stage grows linearly.
 
     `num_queries` is not recommended for training: on the same scenes it changes the chosen hypothesis of
-    56-84 % of the sets and the loss by 17-44 % (32 to 256 queries), for at most 2x speed on CPU.
+    56-84 % of the sets and the loss by 17-44 % (32 to 256 queries), for about 2x speed on CPU (2.1-2.3x).
     """
     _check_inputs(residual, depth, boxes)
     if num_hypotheses is not None and num_hypotheses < 1:
@@ -422,42 +479,40 @@ def csac_loss(
     B, _, H, W = residual.shape
     px = box_pixels(boxes, H, W, residual.device)
     is_fg = otsu_foreground(depth.reshape(-1).index_select(0, px.pixel), px)
-    layout = set_layout(is_fg, px)
-    blocks = make_blocks(layout.order, layout.count)
-    block_pixel = px.pixel.index_select(0, blocks.rows.view(-1))
-    motion = residual.permute(0, 2, 3, 1).reshape(-1, 3)  # [B*H*W, 3]
-    v = motion.index_select(0, block_pixel).view(-1, BLOCK, 3)  # [nb, BLOCK, 3], differentiable
+    blocks = set_blocks(is_fg, px)
+    v = gather_vectors(residual, blocks.pixel)  # [nb, BLOCK, 3], differentiable
     block_fg = (blocks.set_of % 2 == 0)[:, None]
     with torch.no_grad():
-        q = axis_major(v.detach())
-        rows, valid = draw_hypotheses(layout, num_hypotheses, generator)
-        hypotheses = motion.detach().index_select(0, px.pixel.index_select(0, rows.view(-1))).view(*rows.shape, 3)
+        q = v.detach()
+        hypothesis_pixel, valid = draw_hypotheses(blocks, num_hypotheses, generator)
+        hypotheses = gather_vectors(residual.detach(), hypothesis_pixel)  # [S, M, 3]
         query_blocks, query_vectors = blocks, q
         if num_queries is not None:
-            query_blocks = make_blocks(*draw_queries(layout, num_queries, generator))
-            sampled = motion.detach().index_select(0, px.pixel.index_select(0, query_blocks.rows.view(-1)))
-            query_vectors = axis_major(sampled.view(-1, BLOCK, 3))
+            query_blocks = draw_queries(blocks, num_queries, generator)
+            query_vectors = gather_vectors(residual.detach(), query_blocks.pixel)
         scores = hypothesis_scores(
             query_vectors, query_blocks.present, query_blocks.set_of, hypotheses, alpha, beta, eps, chunk_size
         )
         best_column = scores.masked_fill(~valid, float("-inf")).argmax(1)
         best = hypotheses.gather(1, best_column.view(-1, 1, 1).expand(-1, 1, 3)).squeeze(1)
-        best = best * (layout.count > 0)[:, None]
-        # each block under its own set's best hypothesis and under its box's fg hypothesis
-        pair = torch.stack([best[blocks.set_of], best[blocks.set_of - blocks.set_of % 2]], 1)  # [nb, 2, 3]
-        score = inlier_score(relative_l1(pair[:, :, None, :], q[:, None, :, :], eps), alpha, beta)
-        score = score * blocks.present[:, None, :]  # [nb, 2, BLOCK], 0 on padding
-        refined = refine(q, score[:, 0], blocks.set_of, best)
+        best = best * (blocks.count > 0)[:, None]
+        own = block_scores(q, blocks.present, best[blocks.set_of], alpha, beta, eps)  # [nb, BLOCK]
+        refined = refine(q, own, blocks.set_of, best)
+        # the inlier map scores every pixel under its box's fg hypothesis: fg blocks have it, bg blocks are scored
+        bg = (blocks.set_of % 2 == 1).nonzero().squeeze(1)
+        bg_score = block_scores(select_blocks(q, bg), blocks.present[bg], best[blocks.set_of[bg] - 1], alpha, beta, eps)
+        fg_score = own.index_copy(0, bg, bg_score)
     penalty = contrastive_penalty(v, magnitude(refined)[blocks.set_of][:, None], block_fg, alpha, beta, eps)
     loss = (penalty * blocks.present).sum() / max(len(px.pixel), 1)  # no box pixel: 0, still attached
-    flat = residual.new_zeros(B * H * W)
-    inlier_map = flat.scatter_reduce(0, block_pixel, score[:, 1].reshape(-1).to(flat.dtype), "amax")
-    fg_mask = flat.scatter_reduce(0, block_pixel, (block_fg & blocks.present).view(-1).to(flat.dtype), "amax") > 0
-    count = layout.count.view(-1, 2)
+    inlier_map = residual.new_zeros(B * H * W).scatter_reduce_(0, blocks.pixel.view(-1), fg_score.view(-1), "amax")
+    fg_slot = torch.where(block_fg & blocks.present, blocks.pixel, B * H * W)  # bg and padding: a spare entry
+    fg_mask = torch.zeros(B * H * W + 1, dtype=torch.bool, device=residual.device)
+    fg_mask.index_fill_(0, fg_slot.view(-1), True)
+    count = blocks.count.view(-1, 2)
     return CSACResult(
         loss=loss,
         inlier_map=inlier_map.view(B, 1, H, W),
-        fg_mask=fg_mask.view(B, 1, H, W),
+        fg_mask=fg_mask[:-1].view(B, 1, H, W),
         fg_motion=refined[0::2],
         bg_motion=refined[1::2],
         fg_hypothesis=best[0::2],

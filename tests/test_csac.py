@@ -8,12 +8,16 @@ from csac_reference import csac_reference
 from kornia.filters import otsu_threshold
 
 from dacsac_lite.csac import (
+    BLOCK,
     box_pixels,
+    contrastive_penalty,
     csac_loss,
+    draw_queries,
     inlier_score,
     motion_segmentation,
     otsu_foreground,
     relative_l1,
+    set_blocks,
 )
 
 F0 = 1.0 / (1.0 + math.exp(-30.0 * 0.2))  # inlier score of a perfect match, F(0) = 1 - sigmoid(-6)
@@ -140,6 +144,61 @@ def test_otsu_near_is_foreground_and_constant_box_is_all_foreground():
     px = box_pixels([torch.tensor([[0.0, 0.0, 6.0, 1.0], [0.0, 1.0, 6.0, 2.0]])], 2, 6)
     d = torch.cat([depth, torch.full((6,), 3.0)])
     assert otsu_foreground(d, px).tolist() == [True, True, False, False, True, False] + [True] * 6
+
+
+# ----------------------------------------------------------------------------------------------
+# The fg/bg sets in blocks (Algorithm 1, lines 4-5) and the closed-form gradient of Eq. 5
+# ----------------------------------------------------------------------------------------------
+
+
+def test_set_blocks_keep_row_order_and_pad_only_the_last_block():
+    # box 0: a 1x5 row, fg at u = 0, 2, 3; box 1: a 1x70 row (more than one block), all fg
+    px = box_pixels([torch.tensor([[0.0, 0.0, 5.0, 1.0], [0.0, 1.0, 70.0, 2.0]])], height=2, width=70)
+    is_fg = torch.tensor([True, False, True, True, False] + [True] * 70)
+    blocks = set_blocks(is_fg, px)
+    assert blocks.count.tolist() == [3, 2, 70, 0]
+    assert blocks.set_of.tolist() == [0, 1, 2, 2]
+    assert blocks.first.tolist() == [0, BLOCK, 2 * BLOCK, 4 * BLOCK]
+    assert blocks.pixel[0, :3].tolist() == [0, 2, 3] and blocks.pixel[1, :2].tolist() == [1, 4]
+    assert blocks.pixel[2].tolist() == list(range(70, 70 + BLOCK))
+    assert blocks.pixel[3, : 70 - BLOCK].tolist() == list(range(70 + BLOCK, 140))
+    assert blocks.present.sum(1).tolist() == [3, 2, BLOCK, 70 - BLOCK]
+
+
+def test_drawn_queries_belong_to_their_set():
+    residual, depth, boxes = _random_case(6, dtype=torch.float32)
+    px = box_pixels(boxes, 24, 32)
+    is_fg = otsu_foreground(depth.reshape(-1)[px.pixel], px)
+    blocks = set_blocks(is_fg, px)
+    queries = draw_queries(blocks, 5, torch.Generator().manual_seed(0))
+    assert queries.count.tolist() == blocks.count.clamp(max=5).tolist()
+    for s in range(len(blocks.count)):
+        members = set(blocks.pixel.view(-1)[blocks.first[s] : blocks.first[s] + blocks.count[s]].tolist())
+        drawn = queries.pixel[queries.set_of == s][queries.present[queries.set_of == s]].tolist()
+        assert len(drawn) == min(5, len(members)) and set(drawn) <= members
+
+
+def test_inlier_score_leaves_its_input_alone():
+    x = torch.tensor([0.0, 0.5])
+    inlier_score(x)
+    assert x.tolist() == [0.0, 0.5]
+
+
+def test_penalty_gradient_is_the_derivative_of_eq5():
+    g = torch.Generator().manual_seed(8)
+    v = torch.randn(6, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    m_bar = torch.tensor([0.5, 3.0, 1.5, 0.5, 3.0, 1.5], dtype=torch.float64)
+    is_fg = torch.tensor([True, True, True, False, False, False])
+    assert torch.autograd.gradcheck(lambda x: contrastive_penalty(x, m_bar, is_fg, 30.0, 0.2), (v,))
+    # the same formula through autograd, written out: (m_bar - |v|) * side, hinge, sigmoid
+    side = torch.where(is_fg, 1.0, -1.0).double() / m_bar
+    plain = torch.sigmoid(30.0 * (((m_bar - v.norm(dim=1)) * side).clamp_min(0.0) - 0.2))
+    (grad_plain,) = torch.autograd.grad(plain.sum(), v)
+    (grad_lib,) = torch.autograd.grad(contrastive_penalty(v, m_bar, is_fg, 30.0, 0.2).sum(), v)
+    assert torch.allclose(grad_lib, grad_plain, atol=1e-12)
+    zero = torch.zeros(1, 3, dtype=torch.float64, requires_grad=True)
+    (grad_zero,) = torch.autograd.grad(contrastive_penalty(zero, m_bar[:1], is_fg[:1], 30.0, 0.2).sum(), zero)
+    assert grad_zero.abs().max() == 0
 
 
 # ----------------------------------------------------------------------------------------------
