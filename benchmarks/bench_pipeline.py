@@ -45,22 +45,27 @@ def _sync(device: torch.device) -> None:
 
 
 def time_case(model: DacsacModel, batch: dict, repeats: int, device: torch.device) -> dict[str, list[float]]:
-    """Seconds of forward+objective and of forward+objective+backward, per repeat, after one warm-up."""
+    """Seconds of forward+objective and of forward+objective+backward, per repeat, after one warm-up.
+
+    Wall time, and the process's CPU time of the whole step (`time.process_time`: less distorted than wall
+    time when other jobs share the CPU; with one torch thread it is the single-core time of the step).
+    """
     weights = get_phase(3).weights
-    times = {"forward_s": [], "forward_backward_s": []}
+    times = {"forward_s": [], "forward_backward_s": [], "forward_backward_cpu_s": []}
     for i in range(repeats + 1):
         model.zero_grad(set_to_none=True)
         _sync(device)
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         total, _ = objective(model(batch), batch, weights)
         _sync(device)
         middle = time.perf_counter()
         total.backward()
         _sync(device)
-        end = time.perf_counter()
+        end, cpu_end = time.perf_counter(), time.process_time()
         if i > 0:
             times["forward_s"].append(middle - start)
             times["forward_backward_s"].append(end - start)
+            times["forward_backward_cpu_s"].append(cpu_end - cpu_start)
     return times
 
 
@@ -76,7 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
     cases = [("lite", lite.height, lite.width, 1)] if args.quick else CASES
     repeats = 1 if args.quick else args.repeats
     rows, snippets = [], {}
-    print(f"{'preset':>6} {'size':>8} {'batch':>5} {'forward s':>10} {'fwd+bwd s':>10}")
+    print(f"{'preset':>6} {'size':>8} {'batch':>5} {'forward s':>10} {'fwd+bwd s':>10} {'fwd+bwd CPU s':>14}")
     for preset, height, width, batch_size in cases:
         batch_size = args.batch or batch_size
         torch.manual_seed(0)
@@ -95,7 +100,7 @@ def main(argv: list[str] | None = None) -> dict:
         rows.append(row)
         print(
             f"{preset:>6} {width}x{height:<4} {batch_size:>5} {row['median_forward_s']:10.3f} "
-            f"{row['median_forward_backward_s']:10.3f}",
+            f"{row['median_forward_backward_s']:10.3f} {row['median_forward_backward_cpu_s']:14.3f}",
             flush=True,
         )
     result = dict(
