@@ -6,4 +6,4 @@ bash scripts/setup.sh
 . .venv/bin/activate
 # One torch thread: the same numbers on every machine, and no thread spinning when cores are shared.
 export DACSAC_FAST="${DACSAC_FAST:-1}" MPLBACKEND=Agg OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
-python -m pytest tests notebooks --nbval --nbval-current-env -q "$@"
+python -m pytest tests notebooks --nbval --nbval-current-env -q --durations=15 "$@"
