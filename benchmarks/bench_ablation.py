@@ -17,6 +17,26 @@ Run (writes benchmarks/results/ablation.json; the runs go to --out):
     dacsac-lite synth --out out/pretrain_data --sequences 10 --frames 30 --height 64 --width 208 --seed 7
     python benchmarks/bench_ablation.py --data out/pretrain_data --out runs/ablation --set "train.epochs=[10,4,4]"
     python benchmarks/bench_ablation.py --data ... --quick     # smoke run: a few steps per phase
+
+Measured (2-core CPU shared with one or two other training jobs, one torch thread each): the no-DAM branch's
+phases 1-2 trained by `dacsac-lite train --config configs/synthetic.yaml --set data.root=out/pretrain_data
+--set "train.epochs=[10,4,4]" --set train.progress=false --set model.dam_position=none --set "train.phases=[1, 2]"
+--out runs/ablation/dam_none` (~35 min), then
+    python benchmarks/bench_ablation.py --data out/pretrain_data --out runs/ablation --set "train.epochs=[10,4,4]" \
+        --reuse last=runs/pretrained --reuse none=runs/ablation/dam_none
+(1336 s: the four phase-3 runs of 200 steps and the evaluations). AbsRel on the 56 validation snippets, one seed:
+
+    model  DAM  CSAC  phase-1 all  obj     phase-3 all  obj     motion IoU
+    A1     -    -     0.247        0.868   0.258        0.754   0.016
+    A2     -    x     0.247        0.868   0.242        0.635   0.016
+    A3     x    -     0.245        0.854   0.242        0.722   0.015
+    A4     x    x     0.245        0.854   0.233        0.649   0.020      (constant depth: 0.481)
+
+The paper's direction (Table 3: A4 best on all and obj; DAM a marginal gain in phase 1; CSAC helps most on
+objects) holds here for phase 1 (0.245 vs 0.247), for A4 on all pixels, and for CSAC on objects (A1 -> A2:
+0.754 -> 0.635, A3 -> A4: 0.722 -> 0.649), but not for A4 on objects: A2 (no DAM) is better (0.635 vs 0.649).
+One seed only (the paper averages 5 runs); differences of ~0.01 may be within the run-to-run spread, which
+was not measured. No model segments the moving cars (IoU <= 0.02).
 """
 
 from __future__ import annotations
