@@ -21,7 +21,7 @@ Run (writes benchmarks/results/ablation.json; the runs go to --out):
 Measured (2-core CPU shared with one or two other training jobs, one torch thread each): the no-DAM branch's
 phases 1-2 trained by `dacsac-lite train --config configs/synthetic.yaml --set data.root=out/pretrain_data
 --set "train.epochs=[10,4,4]" --set train.progress=false --set model.dam_position=none --set "train.phases=[1, 2]"
---out runs/ablation/dam_none` (~35 min), then
+--out runs/ablation/dam_none` (~27 min), then
     python benchmarks/bench_ablation.py --data out/pretrain_data --out runs/ablation --set "train.epochs=[10,4,4]" \
         --reuse last=runs/pretrained --reuse none=runs/ablation/dam_none
 (1336 s: the four phase-3 runs of 200 steps and the evaluations). AbsRel on the 56 validation snippets, one seed:
