@@ -8,23 +8,27 @@ constant depth, the floor) after phase 1 and phase 3, and the motion-segmentatio
 (`dacsac_lite.train.validation`).
 
 The DAM branch's phases 1-2 with `train.epochs=[10,4,4]` are exactly those of the pretrained run
-(runs/pretrained, `dacsac-lite train` with phases 1-3: phase 3 comes after phase 2 and the seeds are the
-same), so `--reuse last=runs/pretrained` takes its phase1.pt / phase2.pt instead of training them again
-(about 12 minutes less); `--reuse none=runs/ablation/dam_none` does the same for a finished no-DAM branch.
-A reused run's config must equal the branch's in every field but `train.phases`.
+(runs/pretrained, `dacsac-lite train` with phases 1-3: same config, seed and data order, phase 3 only comes
+after; its first steps give the same losses to the last bit), so `--reuse last=runs/pretrained` takes its
+phase1.pt / phase2.pt instead of training them again; `--reuse none=runs/ablation/dam_none` does the same
+for a finished no-DAM branch. A reused run's config must equal the branch's in every field but `train.phases`.
 
 Run (writes benchmarks/results/ablation.json; the runs go to --out):
     dacsac-lite synth --out out/pretrain_data --sequences 10 --frames 30 --height 64 --width 208 --seed 7
     python benchmarks/bench_ablation.py --data out/pretrain_data --out runs/ablation --set "train.epochs=[10,4,4]"
     python benchmarks/bench_ablation.py --data ... --quick     # smoke run: a few steps per phase
 
-Measured (2-core CPU shared with one or two other training jobs, one torch thread each): the no-DAM branch's
-phases 1-2 trained by `dacsac-lite train --config configs/synthetic.yaml --set data.root=out/pretrain_data
---set "train.epochs=[10,4,4]" --set train.progress=false --set model.dam_position=none --set "train.phases=[1, 2]"
---out runs/ablation/dam_none` (~27 min), then
+Measured (2-core CPU shared with one or two other training jobs, one torch thread each). Phases 1-2 of the two
+branches ran side by side as
+    dacsac-lite train --config configs/synthetic.yaml --set data.root=out/pretrain_data \
+        --set "train.epochs=[10,4,4]" --set train.progress=false --out runs/pretrained   # 1708 s to phase 2's end
+    dacsac-lite train --config configs/synthetic.yaml --set data.root=out/pretrain_data \
+        --set "train.epochs=[10,4,4]" --set train.progress=false --set model.dam_position=none \
+        --set "train.phases=[1, 2]" --out runs/ablation/dam_none                         # 1557 s
+then the four phase-3 runs of 200 steps and the evaluations as
     python benchmarks/bench_ablation.py --data out/pretrain_data --out runs/ablation --set "train.epochs=[10,4,4]" \
-        --reuse last=runs/pretrained --reuse none=runs/ablation/dam_none
-(1336 s: the four phase-3 runs of 200 steps and the evaluations). AbsRel on the 56 validation snippets, one seed:
+        --reuse last=runs/pretrained --reuse none=runs/ablation/dam_none                 # 1336 s
+AbsRel on the 56 validation snippets (train.seed=0; A4 is bit-identical to runs/pretrained/phase3.pt):
 
     model  DAM  CSAC  phase-1 all  obj     phase-3 all  obj     motion IoU
     A1     -    -     0.247        0.868   0.258        0.754   0.016
@@ -35,8 +39,12 @@ phases 1-2 trained by `dacsac-lite train --config configs/synthetic.yaml --set d
 The paper's direction (Table 3: A4 best on all and obj; DAM a marginal gain in phase 1; CSAC helps most on
 objects) holds here for phase 1 (0.245 vs 0.247), for A4 on all pixels, and for CSAC on objects (A1 -> A2:
 0.754 -> 0.635, A3 -> A4: 0.722 -> 0.649), but not for A4 on objects: A2 (no DAM) is better (0.635 vs 0.649).
-One seed only (the paper averages 5 runs); differences of ~0.01 may be within the run-to-run spread, which
-was not measured. No model segments the moving cars (IoU <= 0.02).
+Phase 3 alone again with train.seed=1 (same phase-2 weights; runs/ablation/phase3_seed1) gives all / obj
+A1 0.242 / 0.719, A2 0.254 / 0.674, A3 0.238 / 0.646, A4 0.241 / 0.671: one model moves by up to 0.017 on all
+pixels, as much as the models differ, and the order changes (A3 best, A2 worst). On both seeds DAM lowers
+AbsRel-all in both pairs (A3 < A1, A4 < A2) and CSAC lowers AbsRel-obj without DAM (A2 < A1); every other
+comparison flips between the seeds. Phases 1-2 were run once per branch. No model segments the moving cars
+(IoU <= 0.021), so CSAC's effect here is not that of a working rigid-motion segmentation.
 """
 
 from __future__ import annotations
@@ -72,7 +80,8 @@ def check_reusable(run: Path, cfg: Config) -> None:
             raise ValueError(f"{run / name}: the run must start at phase 1 (train.phases {saved['train']['phases']})")
         diff = config_differences({**saved, "train": {**saved["train"], "phases": cfg.train.phases}}, cfg)
         if diff:
-            raise ValueError(f"{run / name} was trained with another config (saved -> ablation):\n  " + "\n  ".join(diff))
+            lines = "\n  ".join(diff)
+            raise ValueError(f"{run / name} was trained with another config (saved -> ablation):\n  {lines}")
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -111,7 +120,8 @@ def main(argv: list[str] | None = None) -> dict:
         result["models"][name] = {"dam": dam != "none", "csac": mr > 0, "phase1": shared[dam]["phase1"],
                                   "phase3": {k: final[k] for k in (*DEPTH_KEYS, "motion_iou")}}
     result["wall_time_s"] = round(time.perf_counter() - start, 1)
-    print(f"{'model':<6}{'DAM':>5}{'CSAC':>6}{'p1 all':>9}{'p1 obj':>9}{'p3 all':>9}{'p3 obj':>9}{'const':>9}{'IoU':>8}")
+    print(f"{'model':<6}{'DAM':>5}{'CSAC':>6}{'p1 all':>9}{'p1 obj':>9}{'p3 all':>9}{'p3 obj':>9}{'const':>9}"
+          f"{'IoU':>8}")
     for name, m in result["models"].items():
         p1, p3 = m["phase1"], m["phase3"]
         print(f"{name:<6}{'x' if m['dam'] else '-':>5}{'x' if m['csac'] else '-':>6}{p1['abs_rel']:>9.3f}"
