@@ -8,7 +8,9 @@ For a pair of frames (I1, I2) (I1 the source, I2 the target of the final inverse
 3. Stage 2: the residual (object) translation field on frame 2's grid,
    `T_res = residual(I_hat_ego, D_hat_ego, I2, D2)` (DAM in "res" mode); zero while the residual branch is off
    (phase 1, §3.4).
-4. `T_2_to_1 = ego(I2, D2, I1, D1)`, the reversed input (the paper's footnote).
+4. `T_2_to_1 = ego(I2, D2, I1, D1)`, the reversed input (the paper's footnote). By default
+   (`inverse_consistent_ego`, a departure) the two calls are combined into one motion and its exact
+   inverse: `T_1_to_2 = vec2mat((v_12 - v_21) / 2)`, `T_2_to_1 = T_1_to_2^-1` (`inverse_consistent_poses`).
 5. Final inverse warp (Eq. 2): `X_1 = R_21 X_2 + t_21 + T_res(p)`, I1 sampled there gives I_hat_tot_2; with D1
    sampled too, the computed / projected depths of L_g and the geometric inconsistency map.
 
