@@ -228,16 +228,21 @@ def test_hand_computed_box():
     assert residual.grad[0, 0, 0, :2].abs().max() == 0  # fg vectors above |v_f| are not penalised
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_exhaustive_equals_reference_loop(seed):
-    residual, depth, boxes = _random_case(seed)
+def _assert_matches_reference(residual, depth, boxes, map_atol):
+    """Exhaustive csac_loss against the reference loop: loss and refined vectors to 1e-5, inlier map to map_atol."""
     ours = csac_loss(residual, depth, boxes, num_hypotheses=None)
     ref = csac_reference(residual, depth, boxes)
     assert abs(ours.loss.item() - ref["loss"].item()) < 1e-5
     assert torch.allclose(ours.fg_motion, ref["fg_motion"], atol=1e-5)
     assert torch.allclose(ours.bg_motion, ref["bg_motion"], atol=1e-5)
-    assert torch.allclose(ours.inlier_map, ref["inlier_map"], atol=1e-5)
+    assert torch.allclose(ours.inlier_map, ref["inlier_map"], atol=map_atol)
     assert torch.equal(ours.fg_mask, ref["fg_mask"])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_exhaustive_equals_reference_loop(seed):
+    residual, depth, boxes = _random_case(seed)
+    _assert_matches_reference(residual, depth, boxes, map_atol=1e-5)
 
 
 def test_exhaustive_equals_reference_loop_float32_object_scenes():
@@ -249,13 +254,7 @@ def test_exhaustive_equals_reference_loop_float32_object_scenes():
     for fluctuate in (False, True):
         residual, depth, boxes, _ = _object_scene(fluctuate)
         boxes = [torch.cat([boxes[0], torch.tensor([[-4.0, 20.0, 10.0, 40.0]])])]
-        ours = csac_loss(residual, depth, boxes, num_hypotheses=None)
-        ref = csac_reference(residual, depth, boxes)
-        assert abs(ours.loss.item() - ref["loss"].item()) < 1e-5
-        assert torch.allclose(ours.fg_motion, ref["fg_motion"], atol=1e-5)
-        assert torch.allclose(ours.bg_motion, ref["bg_motion"], atol=1e-5)
-        assert torch.allclose(ours.inlier_map, ref["inlier_map"], atol=1e-3)
-        assert torch.equal(ours.fg_mask, ref["fg_mask"])
+        _assert_matches_reference(residual, depth, boxes, map_atol=1e-3)
 
 
 def test_chunk_size_does_not_change_the_result():

@@ -51,6 +51,12 @@ def test_pose_file_round_trip(tmp_path):
         od.read_pose_file(tmp_path / "bad.txt")
     with pytest.raises(FileNotFoundError, match="nope.txt"):
         od.read_pose_file(tmp_path / "nope.txt")
+    poses[3, 0, 3] = np.nan
+    with pytest.raises(ValueError, match=r"poses for .*q\.txt contains NaN or inf"):
+        od.write_pose_file(tmp_path / "q.txt", poses)
+    with pytest.raises(ValueError, match=r"must be \[N,4,4\], got \[7, 3, 4\]"):
+        od.write_pose_file(tmp_path / "q.txt", poses[:, :3])
+    assert not (tmp_path / "q.txt").exists()
 
 
 def test_chain_relative_poses_hand_case():

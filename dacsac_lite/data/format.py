@@ -115,13 +115,19 @@ def read_gt(seq_dir: Path, index: int) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files}
 
 
+def check_poses(name: str, poses: np.ndarray) -> np.ndarray:
+    """`poses` as float64 [N,4,4]; ValueError naming `name` for another shape or a NaN / inf entry."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"{name} must be [N,4,4], got {list(poses.shape)}")
+    if not np.isfinite(poses).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return poses
+
+
 def write_pose_file(path: Path, cam_to_world: np.ndarray) -> None:
     """Write [N,4,4] camera-to-world poses as a KITTI pose file: one row-major 3x4 matrix per line."""
-    cam_to_world = np.asarray(cam_to_world, dtype=np.float64)
-    if cam_to_world.ndim != 3 or cam_to_world.shape[1:] != (4, 4):
-        raise ValueError(f"poses must be [N,4,4], got {list(cam_to_world.shape)}")
-    if not np.isfinite(cam_to_world).all():
-        raise ValueError(f"poses for {path} contain NaN or inf")
+    cam_to_world = check_poses(f"poses for {path}", cam_to_world)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savetxt(path, cam_to_world[:, :3, :4].reshape(-1, 12), fmt="%.12e")

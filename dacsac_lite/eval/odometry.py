@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from dacsac_lite.data.format import check_poses
 from dacsac_lite.data.format import read_pose_file, write_pose_file  # noqa: F401  (the KITTI pose-file codecs, re-exported)
 from dacsac_lite.geometry import invert_pose
 
@@ -38,18 +39,9 @@ KITTI_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
 ALIGNMENTS = ("7dof", "6dof", "scale", None)
 
 
-def _check_poses(name: str, poses: np.ndarray) -> np.ndarray:
-    poses = np.asarray(poses, dtype=np.float64)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-        raise ValueError(f"{name} must be [N,4,4], got {list(poses.shape)}")
-    if not np.isfinite(poses).all():
-        raise ValueError(f"{name} contains NaN or inf")
-    return poses
-
-
 def invert_poses(T: np.ndarray) -> np.ndarray:
     """Exact SE(3) inverses `[R^T, -R^T t]` of [N,4,4] float64 (`geometry.invert_pose` on numpy arrays)."""
-    return invert_pose(torch.from_numpy(_check_poses("T", T))).numpy()
+    return invert_pose(torch.from_numpy(check_poses("T", T))).numpy()
 
 
 def chain_relative_poses(T_rel: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
@@ -63,7 +55,7 @@ def chain_relative_poses(T_rel: np.ndarray, start: np.ndarray | None = None) -> 
 
 def relative_poses(poses: np.ndarray) -> np.ndarray:
     """Relative motions T_{i->i+1} = inv(c2w_{i+1}) c2w_i [N-1,4,4] of a camera-to-world trajectory [N,4,4]."""
-    poses = _check_poses("poses", poses)
+    poses = check_poses("poses", poses)
     return invert_poses(poses[1:]) @ poses[:-1]
 
 
@@ -94,7 +86,7 @@ def snippet_positions(poses: np.ndarray, start: int, length: int) -> np.ndarray:
 
 def ate(gt_poses: np.ndarray, pred_poses: np.ndarray, snippet: int = 5) -> dict[str, float]:
     """Snippet ATE (module docstring) over every window of `snippet` frames: mean, std and number of snippets."""
-    gt_poses, pred_poses = _check_poses("gt_poses", gt_poses), _check_poses("pred_poses", pred_poses)
+    gt_poses, pred_poses = check_poses("gt_poses", gt_poses), check_poses("pred_poses", pred_poses)
     if gt_poses.shape != pred_poses.shape:
         raise ValueError(f"{len(pred_poses)} predicted poses for {len(gt_poses)} ground-truth poses")
     if snippet < 2 or len(gt_poses) < snippet:
@@ -136,7 +128,7 @@ def align_trajectory(gt_poses: np.ndarray, pred_poses: np.ndarray, align: str | 
     """The predicted trajectory aligned to the ground truth: scale the translations, then apply [R, t] on the left."""
     if align not in ALIGNMENTS:
         raise ValueError(f"align must be one of {ALIGNMENTS}, got {align!r}")
-    gt_poses, pred_poses = _check_poses("gt_poses", gt_poses), _check_poses("pred_poses", pred_poses)
+    gt_poses, pred_poses = check_poses("gt_poses", gt_poses), check_poses("pred_poses", pred_poses)
     if align is None:
         return pred_poses.copy()
     x, y = pred_poses[:, :3, 3], gt_poses[:, :3, 3]
@@ -191,7 +183,7 @@ def kitti_odometry_errors(
     step: int = 10,
 ) -> dict[str, float]:
     """KITTI devkit t_err (%) and r_err (deg/100 m) after aligning the whole trajectory (module docstring)."""
-    gt_poses, pred_poses = _check_poses("gt_poses", gt_poses), _check_poses("pred_poses", pred_poses)
+    gt_poses, pred_poses = check_poses("gt_poses", gt_poses), check_poses("pred_poses", pred_poses)
     if gt_poses.shape != pred_poses.shape:
         raise ValueError(f"{len(pred_poses)} predicted poses for {len(gt_poses)} ground-truth poses")
     aligned = align_trajectory(gt_poses, pred_poses, align)
