@@ -90,7 +90,8 @@ def _sync(device: str) -> None:
 def _time_round_robin(cases: dict, repeats: int, device: str) -> dict:
     """Run every case in turn `repeats` times (after one warm-up) so that load from other jobs hits all alike.
 
-    Per case: minimum and median wall time, and minimum process CPU time (what the shared machine disturbs least).
+    Per case: minimum and median wall time, minimum process CPU time (what the shared machine disturbs least)
+    and the CPU time of every round (`cpu_rounds_ms`), for speed-ups paired round by round (`_paired_speedup`).
     """
     for fn in cases.values():
         fn()
@@ -105,9 +106,23 @@ def _time_round_robin(cases: dict, repeats: int, device: str) -> dict:
             wall[k].append(1000.0 * (time.perf_counter() - t0))
             cpu[k].append(1000.0 * (time.process_time() - c0))
     return {
-        k: {"wall_min_ms": min(wall[k]), "wall_median_ms": statistics.median(wall[k]), "cpu_min_ms": min(cpu[k])}
+        k: {"wall_min_ms": min(wall[k]), "wall_median_ms": statistics.median(wall[k]), "cpu_min_ms": min(cpu[k]),
+            "cpu_rounds_ms": cpu[k]}
         for k in cases
     }
+
+
+def _paired_speedup(slow: dict, fast: dict) -> dict:
+    """Speed-up of `fast` over `slow` (two `_time_round_robin` entries) from CPU times of the same rounds.
+
+    The machine's speed drifts over seconds (other virtual machines on the host), so each round's ratio
+    compares two calls run back to back; the median and quartiles of those ratios are robust to the drift.
+    Also the ratio of the minimum times, as in earlier notes.
+    """
+    ratios = sorted(a / b for a, b in zip(slow["cpu_rounds_ms"], fast["cpu_rounds_ms"]))
+    quartiles = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
+    return {"median": statistics.median(ratios), "q1": quartiles[0], "q3": quartiles[2],
+            "of_minima": slow["cpu_min_ms"] / fast["cpu_min_ms"]}
 
 
 def _peak_memory_mb(fn, device: str) -> float | None:
@@ -207,8 +222,8 @@ def speed(height: int, width: int, args) -> dict:
             "reference_loop_cpu": _peak_memory_mb(lambda: _reference_call(residual, depth, boxes, N), "cpu"),
         },
     }
-    ref = times["reference_loop_cpu"]["cpu_min_ms"]
-    record["speedup_vs_loop_cpu"] = {k: ref / v["cpu_min_ms"] for k, v in times.items() if k.startswith("csac")}
+    ref = times["reference_loop_cpu"]
+    record["speedup_vs_loop_cpu"] = {k: _paired_speedup(ref, v) for k, v in times.items() if k.startswith("csac")}
     floor = times["floor_one_pass_cpu"]["cpu_min_ms"]
     record["times_over_floor"] = {k: times[k]["cpu_min_ms"] / floor for k in ("csac_exact_cpu", "score_stage_cpu")}
     if args.device.startswith("cuda"):
@@ -302,7 +317,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(args.threads)
     args.batch, args.boxes, args.num_hypotheses = 4, 8, csac.DEFAULT_NUM_HYPOTHESES
     args.sizes = [(64, 208)] if args.quick else [(128, 416), (256, 832)]
-    args.repeats = 1 if args.quick else 5
+    args.repeats = 2 if args.quick else 15
     args.seeds = 3 if args.quick else 20
     args.scenes = 1 if args.quick else 3
     args.tradeoff = [8, 32] if args.quick else [8, 16, 32, 64, 128]
@@ -320,8 +335,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"\n{width}x{height}: {rec['box_pixels']} box pixels, {rec['sets']} sets, "
               f"{rec['num_hypotheses']} hypotheses, {rec['score_entries']} score entries")
         for k, v in rec["times"].items():
-            speedup = rec["speedup_vs_loop_cpu"].get(k)
-            extra = f"  speed-up vs loop {speedup:.1f}x" if speedup else ""
+            sp = rec["speedup_vs_loop_cpu"].get(k)
+            extra = f"  speed-up vs loop {sp['median']:.1f}x (quartiles {sp['q1']:.1f}-{sp['q3']:.1f})" if sp else ""
             print(f"  {k:24s} cpu {v['cpu_min_ms']:9.1f} ms   wall min {v['wall_min_ms']:9.1f} ms{extra}")
         print(f"  over the one-pass floor: {rec['times_over_floor']}")
         print(f"  peak memory (MB): {rec['peak_memory_mb']}")

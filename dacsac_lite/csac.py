@@ -50,6 +50,9 @@ from dataclasses import dataclass
 import torch
 
 EPS = 1e-3  # scene units: lower bound of |v_h| per axis (Eq. 3) and of |v_bar| (Eq. 5)
+# sigmoid arguments are clamped to +-SIGMOID_LIMIT: beyond it the float32 sigmoid is 0 or 1 to within 2e-35,
+# and CPU kernels take a slow overflow path for |z| > ~88 (6-10x slower per entry, measured)
+SIGMOID_LIMIT = 80.0
 OTSU_BINS = 256  # histogram bins of Otsu's method, as kornia.filters.otsu_threshold
 BLOCK = 64  # query vectors per block of the score computation
 DEFAULT_NUM_HYPOTHESES = 32  # chosen from the measurement in benchmarks/bench_csac.py (see csac_loss)
@@ -62,22 +65,27 @@ DEFAULT_CHUNK_SIZE = 2**18  # score entries ([blocks, hypotheses, BLOCK]) comput
 
 
 def inlier_score(x: torch.Tensor, alpha: float = 30.0, beta: float = 0.2) -> torch.Tensor:
-    """Eq. 4, soft inlier count: `1 - sigmoid(alpha * (x - beta))`, computed as `sigmoid(-alpha * (x - beta))`."""
-    return inlier_score_(x.clone(), alpha, beta)
+    """Eq. 4, soft inlier count: `1 - sigmoid(alpha * (x - beta))` -> same shape as x."""
+    return scaled_inlier_score(alpha * x, alpha, beta)
 
 
-def inlier_score_(x: torch.Tensor, alpha: float = 30.0, beta: float = 0.2) -> torch.Tensor:
-    """Eq. 4 in place, overwriting `x` (for temporaries: no new memory for the largest tensors) -> x."""
-    return x.sub_(beta).mul_(-alpha).sigmoid_()
+def scaled_inlier_score(ax: torch.Tensor, alpha: float = 30.0, beta: float = 0.2) -> torch.Tensor:
+    """Eq. 4 from `ax = alpha * x`: `sigmoid(alpha * beta - ax)` (= 1 - sigmoid(alpha * (x - beta)), no cancellation).
+
+    Taking the distance already multiplied by alpha (`relative_l1(..., scale=alpha)`) saves a pass over the
+    largest tensors of the module, the `[blocks, hypotheses, BLOCK]` scores. The argument is clamped to
+    `SIGMOID_LIMIT` (see there): most vectors are outliers of most hypotheses, with arguments far below -88.
+    """
+    return torch.rsub(ax, alpha * beta).clamp_(-SIGMOID_LIMIT, SIGMOID_LIMIT).sigmoid_()
 
 
-def relative_l1(v_h: torch.Tensor, v_q: torch.Tensor, eps: float = EPS) -> torch.Tensor:
-    """Eq. 3 distance `|(v_h - v_q) / v_h|_1`: vectors [...,3] (broadcast) -> [...].
+def relative_l1(v_h: torch.Tensor, v_q: torch.Tensor, eps: float = EPS, scale: float = 1.0) -> torch.Tensor:
+    """Eq. 3 distance `|(v_h - v_q) / v_h|_1` (times `scale`): vectors [...,3] (broadcast) -> [...].
 
     Summed over the 3 translation axes, each axis divided by `max(|v_h|, eps)` of that axis (as a product with
-    its reciprocal, computed once per hypothesis: `v_h` is the small side of the broadcast).
+    `scale` times its reciprocal, computed once per hypothesis: `v_h` is the small side of the broadcast).
     """
-    inverse_scale = v_h.abs().clamp_min(eps).reciprocal()
+    inverse_scale = v_h.abs().clamp_min(eps).reciprocal().mul_(scale)
     x = (v_h[..., 0] - v_q[..., 0]).abs_().mul_(inverse_scale[..., 0])
     for a in (1, 2):
         x.addcmul_((v_h[..., a] - v_q[..., a]).abs_(), inverse_scale[..., a])  # in place: no temporary
@@ -88,10 +96,14 @@ def magnitude(v: torch.Tensor) -> torch.Tensor:
     """Euclidean magnitude `|v|` of vectors [...,3] -> [...] (gradient 0 at the zero vector).
 
     `sqrt(max(v . v, tiny))`: the clamp makes the gradient 0 (not NaN) at the zero vector, whose magnitude is
-    then `sqrt(tiny)` (1e-19 in float32) instead of 0. A sum of squares, not `torch.linalg.vector_norm`,
-    which reduces 3-vectors stored axis by axis (see `gather_vectors`) about 10x slower on CPU.
+    then `sqrt(tiny)` (1e-19 in float32) instead of 0. A sum of squares axis by axis, not
+    `torch.linalg.vector_norm`, which reduces 3-vectors stored axis by axis (see `gather_vectors`) about 10x
+    slower on CPU.
     """
-    return v.square().sum(-1).clamp_min(torch.finfo(v.dtype).tiny).sqrt()
+    square = v[..., 0] * v[..., 0]
+    for a in (1, 2):
+        square = square.addcmul(v[..., a], v[..., a])
+    return square.clamp_min(torch.finfo(v.dtype).tiny).sqrt()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -145,8 +157,12 @@ def box_pixels(boxes: list[torch.Tensor], height: int, width: int, device: torch
     row_start = ((box_index[row_box, 0] * height + row) * width + u0[row_box]).to(device)
     row_len, count, box_index = w[row_box].to(device), count.to(device), box_index.to(device)
     P = int(count.sum())
+    # consecutive pixels of an image row are +1 apart; the first of each row jumps from the end of the previous
+    # row to its start: one cumulative sum of these steps gives every pixel (faster on CPU than repeat_interleave)
     first = torch.cumsum(row_len, 0) - row_len
-    pixel = torch.arange(P, device=device) + torch.repeat_interleave(row_start - first, row_len, output_size=P)
+    step = torch.ones(P, dtype=torch.long, device=device)
+    step[first] = row_start - torch.cat([row_start.new_ones(1), row_start[:-1] + row_len[:-1]]) + 1
+    pixel = torch.cumsum(step, 0)
     box = torch.repeat_interleave(torch.arange(len(count), device=device), count, output_size=P)
     return BoxPixels(box_index, count, box, pixel)
 
@@ -174,7 +190,8 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
     width = hi - lo
     width = torch.where(width > 0, width, torch.ones_like(width))
     bin_of = (d - per_row(lo, px)).mul_(bins).div_(per_row(width, px)).long().clamp_(0, bins - 1)
-    hist = torch.bincount(torch.add(bin_of, px.box, alpha=bins), minlength=K * bins).view(K, bins).to(d.dtype)
+    ones = d.new_ones(1).expand_as(d)  # a histogram by index_add_ (faster on CPU than bincount of int64)
+    hist = d.new_zeros(K * bins).index_add_(0, torch.add(bin_of, px.box, alpha=bins), ones).view(K, bins)
     hist = hist / hist.sum(1, keepdim=True)
     level = torch.arange(bins, device=d.device, dtype=d.dtype)
     w0 = torch.cumsum(hist, 1)[:, :-1]  # weight of the near class of the split after each bin
@@ -211,14 +228,15 @@ class Blocks:
 
 
 def block_grid(count: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Blocks for sets of `count` [S] rows -> (set of each block [nb], row of its set in each slot [nb, BLOCK],
+    """Blocks for sets of `count` [S] rows -> (set of each block [nb], rows of its set before each block [nb],
     present [nb, BLOCK], first slot of each set [S])."""
     n_blocks = (count + BLOCK - 1) // BLOCK
     first_block = torch.cumsum(n_blocks, 0) - n_blocks
     set_of = torch.repeat_interleave(torch.arange(len(count), device=count.device), n_blocks)
-    place = (torch.arange(len(set_of), device=count.device) - first_block[set_of])[:, None] * BLOCK
-    place = place + torch.arange(BLOCK, device=count.device)
-    return set_of, place, place < count[set_of][:, None], first_block * BLOCK
+    before = (torch.arange(len(set_of), device=count.device) - first_block[set_of]) * BLOCK
+    filled = count[set_of] - before  # rows in each block (BLOCK, or fewer in the last block of its set)
+    present = torch.arange(BLOCK, device=count.device) < filled[:, None]
+    return set_of, before, present, first_block * BLOCK
 
 
 def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
@@ -242,14 +260,17 @@ def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
     return Blocks(pixel, present, set_of, count, first)
 
 
-def gather_vectors(residual: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:
+def gather_vectors(residual: torch.Tensor, pixel: torch.Tensor, image: torch.Tensor | None = None) -> torch.Tensor:
     """The motion vectors of residual [B,3,H,W] at flat pixels `b*H*W + v*W + u` [...] -> [...,3].
 
-    Stored axis by axis (a view of a `[3, ...]` tensor), so that each `v[..., a]` is contiguous: the
-    broadcasts of Eq. 3 run over contiguous memory. Differentiable in `residual`.
+    `image`: the image `b` of each pixel (broadcast against `pixel`) where the caller knows it (one per block),
+    which saves an integer division per pixel. Stored axis by axis (a view of a `[3, ...]` tensor), so that
+    each `v[..., a]` is contiguous: the broadcasts of Eq. 3 run over contiguous memory. Differentiable in
+    `residual`.
     """
     _, _, H, W = residual.shape
-    axis0 = torch.add(pixel, pixel // (H * W), alpha=2 * H * W)  # axis 0 of the pixel in residual.view(-1)
+    image = pixel // (H * W) if image is None else image
+    axis0 = torch.add(pixel, image, alpha=2 * H * W)  # axis 0 of the pixel in residual.view(-1)
     index = axis0 + torch.arange(0, 3 * H * W, H * W, device=pixel.device).view(3, *([1] * pixel.dim()))
     return residual.reshape(-1).index_select(0, index.view(-1)).view(3, *pixel.shape).movedim(0, -1)
 
@@ -306,7 +327,8 @@ def draw_queries(blocks: Blocks, num_queries: int, generator: torch.Generator | 
     in expectation); smaller sets use every vector.
     """
     count = blocks.count.clamp(max=num_queries)
-    set_of, place, present, first = block_grid(count)
+    set_of, before, present, first = block_grid(count)
+    place = before[:, None] + torch.arange(BLOCK, device=count.device)  # [nb, BLOCK] row of its set in each slot
     set_size = blocks.count[set_of][:, None].expand_as(place)[present]  # one entry per query, grouped by set
     drawn = torch.where(set_size > num_queries, _uniform_index(set_size, (), generator), place[present])
     local = place.masked_scatter(present, drawn)
@@ -336,8 +358,8 @@ def hypothesis_scores(
     scores = q.new_zeros(S, M)
     step = max(1, chunk_size // (M * BLOCK))
     for lo in range(0, len(block_set), step):
-        x = relative_l1(per_block_hypotheses[lo : lo + step, :, None, :], q[lo : lo + step, None, :, :], eps)
-        per_block = torch.bmm(inlier_score_(x, alpha, beta), weight[lo : lo + step]).squeeze(-1)  # sum over BLOCK
+        ax = relative_l1(per_block_hypotheses[lo : lo + step, :, None, :], q[lo : lo + step, None, :, :], eps, alpha)
+        per_block = torch.bmm(scaled_inlier_score(ax, alpha, beta), weight[lo : lo + step]).squeeze(-1)  # sum over BLOCK
         scores.index_add_(0, block_set[lo : lo + step], per_block)
     return scores
 
@@ -349,7 +371,7 @@ def block_scores(
 
     q [nb,BLOCK,3], present [nb,BLOCK] (scores 0 on padding), hypothesis [nb,3].
     """
-    return inlier_score_(relative_l1(hypothesis[:, None, :], q, eps), alpha, beta).mul_(present)
+    return scaled_inlier_score(relative_l1(hypothesis[:, None, :], q, eps, alpha), alpha, beta).mul_(present)
 
 
 def refine(q: torch.Tensor, weight: torch.Tensor, block_set: torch.Tensor, best: torch.Tensor) -> torch.Tensor:
@@ -361,7 +383,8 @@ def refine(q: torch.Tensor, weight: torch.Tensor, block_set: torch.Tensor, best:
     """
     S = len(best)
     total = best.new_zeros(S).index_add_(0, block_set, weight.sum(1))
-    weighted = best.new_zeros(S, 3).index_add_(0, block_set, (weight.unsqueeze(-1) * q).sum(1))
+    per_block = torch.bmm(q.movedim(-1, 0).transpose(0, 1), weight.unsqueeze(-1)).squeeze(-1)  # [nb,3] sum w q
+    weighted = best.new_zeros(S, 3).index_add_(0, block_set, per_block)
     mean = weighted / total.clamp_min(torch.finfo(best.dtype).tiny)[:, None]
     return torch.where((total > 0)[:, None], mean, best)
 
@@ -376,21 +399,25 @@ class _Eq5Penalty(torch.autograd.Function):
 
     With m = |v_q|, gap = side * (|v_bar| - m) and p = sigmoid(alpha * (max(gap, 0) - beta)) = 1 - F(gap):
     dp/dv_q = -alpha * p * (1 - p) * side * [gap >= 0] * v_q / m  (0 where the hinge is closed, and at v_q = 0).
+    The forward computes z = alpha * (gap - beta) in one pass (`side`, `m_bar` are small broadcasts) and
+    p = sigmoid(max(z, -alpha * beta)), the hinge moved inside: the same value, and no 1 - F cancellation
+    (z is also clamped to `SIGMOID_LIMIT` above, where p = 1 in float32 anyway).
     """
 
     @staticmethod
     def forward(ctx, v: torch.Tensor, m_bar: torch.Tensor, side: torch.Tensor, alpha: float, beta: float):
         m = magnitude(v)
-        gap = (m_bar - m) * side
-        p = gap.clamp_min(0.0).sub_(beta).mul_(alpha).sigmoid_()  # = 1 - F(gap), without float32 cancellation
-        ctx.save_for_backward(v, m, gap, p, side)
-        ctx.alpha = alpha
+        scale = side * alpha
+        z = torch.addcmul(scale * m_bar - alpha * beta, scale, m, value=-1.0)  # alpha * (gap - beta)
+        hinge_open = z >= -alpha * beta  # gap >= 0
+        p = z.clamp_(-alpha * beta, max(SIGMOID_LIMIT, -alpha * beta)).sigmoid_()
+        ctx.save_for_backward(v, m, hinge_open, p, scale)
         return p
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
-        v, m, gap, p, side = ctx.saved_tensors
-        coef = (1 - p).mul_(p).mul_(grad).mul_(gap >= 0).mul_(side * -ctx.alpha).div_(m)
+        v, m, hinge_open, p, scale = ctx.saved_tensors
+        coef = torch.addcmul(p, p, p, value=-1.0).mul_(grad).mul_(hinge_open).mul_(-scale).div_(m)  # dp/dm
         return (coef.unsqueeze(-1) * v).sum_to_size(v.shape), None, None, None, None
 
 
@@ -480,8 +507,10 @@ def csac_loss(
     px = box_pixels(boxes, H, W, residual.device)
     is_fg = otsu_foreground(depth.reshape(-1).index_select(0, px.pixel), px)
     blocks = set_blocks(is_fg, px)
-    v = gather_vectors(residual, blocks.pixel)  # [nb, BLOCK, 3], differentiable
+    block_image = px.box_index[:, 0].index_select(0, blocks.set_of // 2)[:, None]  # [nb, 1]
+    v = gather_vectors(residual, blocks.pixel, block_image)  # [nb, BLOCK, 3], differentiable
     block_fg = (blocks.set_of % 2 == 0)[:, None]
+    present = blocks.present.to(v.dtype)  # [nb, BLOCK]: 1 on rows, 0 on padding
     with torch.no_grad():
         q = v.detach()
         hypothesis_pixel, valid = draw_hypotheses(blocks, num_hypotheses, generator)
@@ -496,23 +525,22 @@ def csac_loss(
         best_column = scores.masked_fill(~valid, float("-inf")).argmax(1)
         best = hypotheses.gather(1, best_column.view(-1, 1, 1).expand(-1, 1, 3)).squeeze(1)
         best = best * (blocks.count > 0)[:, None]
-        own = block_scores(q, blocks.present, best[blocks.set_of], alpha, beta, eps)  # [nb, BLOCK]
+        own = block_scores(q, present, best[blocks.set_of], alpha, beta, eps)  # [nb, BLOCK]
         refined = refine(q, own, blocks.set_of, best)
         # the inlier map scores every pixel under its box's fg hypothesis: fg blocks have it, bg blocks are scored
         bg = (blocks.set_of % 2 == 1).nonzero().squeeze(1)
-        bg_score = block_scores(select_blocks(q, bg), blocks.present[bg], best[blocks.set_of[bg] - 1], alpha, beta, eps)
+        bg_score = block_scores(select_blocks(q, bg), present[bg], best[blocks.set_of[bg] - 1], alpha, beta, eps)
         fg_score = own.index_copy(0, bg, bg_score)
     penalty = contrastive_penalty(v, magnitude(refined)[blocks.set_of][:, None], block_fg, alpha, beta, eps)
-    loss = (penalty * blocks.present).sum() / max(len(px.pixel), 1)  # no box pixel: 0, still attached
+    loss = (penalty * present).sum() / max(len(px.pixel), 1)  # no box pixel: 0, still attached
     inlier_map = residual.new_zeros(B * H * W).scatter_reduce_(0, blocks.pixel.view(-1), fg_score.view(-1), "amax")
-    fg_slot = torch.where(block_fg & blocks.present, blocks.pixel, B * H * W)  # bg and padding: a spare entry
-    fg_mask = torch.zeros(B * H * W + 1, dtype=torch.bool, device=residual.device)
-    fg_mask.index_fill_(0, fg_slot.view(-1), True)
+    fg_mask = torch.zeros(B * H * W, dtype=torch.bool, device=residual.device)
+    fg_mask.index_fill_(0, px.pixel[is_fg], True)
     count = blocks.count.view(-1, 2)
     return CSACResult(
         loss=loss,
         inlier_map=inlier_map.view(B, 1, H, W),
-        fg_mask=fg_mask[:-1].view(B, 1, H, W),
+        fg_mask=fg_mask.view(B, 1, H, W),
         fg_motion=refined[0::2],
         bg_motion=refined[1::2],
         fg_hypothesis=best[0::2],
