@@ -216,15 +216,21 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
 class Blocks:
     """Rows of sets in blocks of `BLOCK` slots of one set: set `s` fills slots `first[s]` .. `first[s] + count[s] - 1`.
 
-    Set `2k` = foreground of box k, `2k + 1` = its background; the last block of a set is padded (padding slots
-    hold a real pixel, masked by `present`).
+    With K boxes, set `k` is the foreground of box k and set `K + k` its background, so the blocks of all
+    foreground sets come first (`fg_blocks` of them) and every per-kind step works on a slice. The last block
+    of a set is padded; padding slots repeat the set's first pixel (masked by `present` where it matters).
     """
 
     pixel: torch.Tensor  # [nb, BLOCK] long: flat pixel `b*H*W + v*W + u` of each slot
     present: torch.Tensor  # [nb, BLOCK] bool: False on padding
     set_of: torch.Tensor  # [nb] long: set of each block
-    count: torch.Tensor  # [S] long: rows of each set
+    count: torch.Tensor  # [S] long: rows of each set (S = 2K)
     first: torch.Tensor  # [S] long: slot of the first row of each set (slots = blocks.pixel.view(-1))
+
+    @property
+    def fg_blocks(self) -> int:
+        """Number of blocks of the foreground sets (blocks `[0, fg_blocks)`; the background sets follow)."""
+        return int(self.first[len(self.count) // 2]) // BLOCK if len(self.count) else 0
 
 
 def block_grid(count: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -243,20 +249,27 @@ def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
     """Algorithm 1, lines 4-5: the foreground and background motion sets of every box, in blocks.
 
     The rows of each set keep their order in the box (a stable counting sort, by cumulative sums): a row's
-    slot is its set's first slot plus the number of earlier rows of its set in the box.
+    slot is its set's first slot plus the number of earlier rows of its set in the box. Sets: fg of box k is
+    set k, bg of box k is set K + k.
     """
+    K = len(px.count)
     fg = is_fg.long()
     fg_before = torch.cumsum(fg, 0).sub_(fg)  # [P] fg rows before each row, over the whole packed list
     bg_before = torch.arange(len(fg), device=fg.device).sub_(fg_before)
     start = torch.cumsum(px.count, 0) - px.count  # [K] first row of each box (boxes are never empty)
     last = start + px.count - 1
     fg_count = fg_before[last] + fg[last] - fg_before[start]
-    count = torch.stack([fg_count, px.count - fg_count], 1).view(-1)
+    count = torch.cat([fg_count, px.count - fg_count])
     set_of, _, present, first = block_grid(count)
-    base = first - torch.stack([fg_before[start], bg_before[start]], 1).view(-1)  # [S]
-    set_index = per_row(2 * torch.arange(len(px.count), device=fg.device) + 1, px).sub_(fg)  # bg 2k + 1, fg 2k
+    base = first - torch.cat([fg_before[start], bg_before[start]])  # [S]
+    set_index = torch.where(is_fg, px.box, px.box + K)
     slot = base.index_select(0, set_index).add_(torch.where(is_fg, fg_before, bg_before))
     pixel = px.pixel.new_zeros(present.numel()).scatter_(0, slot, px.pixel).view_as(present)
+    # padding (only in the last block of a set) repeats the set's first pixel: a scatter over whole fg blocks
+    # then touches fg pixels only
+    filled = count > 0
+    last_block = (first + count - 1).div(BLOCK, rounding_mode="floor")[filled]
+    pixel[last_block] = torch.where(present[last_block], pixel[last_block], pixel.view(-1)[first[filled]][:, None])
     return Blocks(pixel, present, set_of, count, first)
 
 
@@ -507,9 +520,10 @@ def csac_loss(
     px = box_pixels(boxes, H, W, residual.device)
     is_fg = otsu_foreground(depth.reshape(-1).index_select(0, px.pixel), px)
     blocks = set_blocks(is_fg, px)
-    block_image = px.box_index[:, 0].index_select(0, blocks.set_of // 2)[:, None]  # [nb, 1]
+    K, nfg = len(px.count), blocks.fg_blocks  # blocks [0, nfg) hold the fg sets 0..K-1, the rest bg sets K..2K-1
+    block_image = px.box_index[:, 0].index_select(0, blocks.set_of % max(K, 1))[:, None]  # [nb, 1]
     v = gather_vectors(residual, blocks.pixel, block_image)  # [nb, BLOCK, 3], differentiable
-    block_fg = (blocks.set_of % 2 == 0)[:, None]
+    block_fg = (blocks.set_of < K)[:, None]
     present = blocks.present.to(v.dtype)  # [nb, BLOCK]: 1 on rows, 0 on padding
     with torch.no_grad():
         q = v.detach()
@@ -528,26 +542,26 @@ def csac_loss(
         own = block_scores(q, present, best[blocks.set_of], alpha, beta, eps)  # [nb, BLOCK]
         refined = refine(q, own, blocks.set_of, best)
         # the inlier map scores every pixel under its box's fg hypothesis: fg blocks have it, bg blocks are scored
-        bg = (blocks.set_of % 2 == 1).nonzero().squeeze(1)
-        bg_score = block_scores(select_blocks(q, bg), present[bg], best[blocks.set_of[bg] - 1], alpha, beta, eps)
-        fg_score = own.index_copy(0, bg, bg_score)
+        bg_score = block_scores(q[nfg:], present[nfg:], best[blocks.set_of[nfg:] - K], alpha, beta, eps)
     penalty = contrastive_penalty(v, magnitude(refined)[blocks.set_of][:, None], block_fg, alpha, beta, eps)
     loss = (penalty * present).sum() / max(len(px.pixel), 1)  # no box pixel: 0, still attached
-    inlier_map = residual.new_zeros(B * H * W).scatter_reduce_(0, blocks.pixel.view(-1), fg_score.view(-1), "amax")
+    inlier_map = residual.new_zeros(B * H * W)
+    inlier_map.scatter_reduce_(0, blocks.pixel[:nfg].reshape(-1), own[:nfg].reshape(-1), "amax")
+    inlier_map.scatter_reduce_(0, blocks.pixel[nfg:].reshape(-1), bg_score.reshape(-1), "amax")
     fg_mask = torch.zeros(B * H * W, dtype=torch.bool, device=residual.device)
-    fg_mask.index_fill_(0, px.pixel[is_fg], True)
-    count = blocks.count.view(-1, 2)
+    fg_mask.index_fill_(0, blocks.pixel[:nfg].reshape(-1), True)  # padding repeats a pixel of its own set
+    count = blocks.count.view(2, K)
     return CSACResult(
         loss=loss,
         inlier_map=inlier_map.view(B, 1, H, W),
         fg_mask=fg_mask.view(B, 1, H, W),
-        fg_motion=refined[0::2],
-        bg_motion=refined[1::2],
-        fg_hypothesis=best[0::2],
-        bg_hypothesis=best[1::2],
+        fg_motion=refined[:K],
+        bg_motion=refined[K:],
+        fg_hypothesis=best[:K],
+        bg_hypothesis=best[K:],
         box_index=px.box_index,
-        fg_count=count[:, 0],
-        bg_count=count[:, 1],
+        fg_count=count[0],
+        bg_count=count[1],
         num_pixels=len(px.pixel),
     )
 

@@ -156,13 +156,17 @@ def test_set_blocks_keep_row_order_and_pad_only_the_last_block():
     px = box_pixels([torch.tensor([[0.0, 0.0, 5.0, 1.0], [0.0, 1.0, 70.0, 2.0]])], height=2, width=70)
     is_fg = torch.tensor([True, False, True, True, False] + [True] * 70)
     blocks = set_blocks(is_fg, px)
-    assert blocks.count.tolist() == [3, 2, 70, 0]
-    assert blocks.set_of.tolist() == [0, 1, 2, 2]
-    assert blocks.first.tolist() == [0, BLOCK, 2 * BLOCK, 4 * BLOCK]
-    assert blocks.pixel[0, :3].tolist() == [0, 2, 3] and blocks.pixel[1, :2].tolist() == [1, 4]
-    assert blocks.pixel[2].tolist() == list(range(70, 70 + BLOCK))
-    assert blocks.pixel[3, : 70 - BLOCK].tolist() == list(range(70 + BLOCK, 140))
-    assert blocks.present.sum(1).tolist() == [3, 2, BLOCK, 70 - BLOCK]
+    # sets: fg of box 0, fg of box 1, bg of box 0, bg of box 1 (the fg blocks come first)
+    assert blocks.count.tolist() == [3, 70, 2, 0]
+    assert blocks.set_of.tolist() == [0, 1, 1, 2] and blocks.fg_blocks == 3
+    assert blocks.first.tolist() == [0, BLOCK, 3 * BLOCK, 4 * BLOCK]
+    assert blocks.pixel[0, :3].tolist() == [0, 2, 3] and blocks.pixel[3, :2].tolist() == [1, 4]
+    assert blocks.pixel[1].tolist() == list(range(70, 70 + BLOCK))
+    assert blocks.pixel[2, : 70 - BLOCK].tolist() == list(range(70 + BLOCK, 140))
+    assert blocks.present.sum(1).tolist() == [3, BLOCK, 70 - BLOCK, 2]
+    # padding repeats the first pixel of its set
+    assert set(blocks.pixel[0, 3:].tolist()) == {0} and set(blocks.pixel[3, 2:].tolist()) == {1}
+    assert set(blocks.pixel[2, 70 - BLOCK :].tolist()) == {70}
 
 
 def test_drawn_queries_belong_to_their_set():
