@@ -253,17 +253,16 @@ def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
     set k, bg of box k is set K + k.
     """
     K = len(px.count)
-    fg = is_fg.long()
-    fg_before = torch.cumsum(fg, 0).sub_(fg)  # [P] fg rows before each row, over the whole packed list
-    bg_before = torch.arange(len(fg), device=fg.device).sub_(fg_before)
+    fg_upto = torch.cumsum(is_fg, 0, dtype=torch.long)  # [P] fg rows up to and including each row
+    bg_before = torch.arange(len(is_fg), device=is_fg.device).sub_(fg_upto).add_(is_fg)  # bg rows before each row
     start = torch.cumsum(px.count, 0) - px.count  # [K] first row of each box (boxes are never empty)
-    last = start + px.count - 1
-    fg_count = fg_before[last] + fg[last] - fg_before[start]
+    fg_start = fg_upto[start] - is_fg[start].long()  # fg rows before each box
+    fg_count = fg_upto[start + px.count - 1] - fg_start
     count = torch.cat([fg_count, px.count - fg_count])
     set_of, _, present, first = block_grid(count)
-    base = first - torch.cat([fg_before[start], bg_before[start]])  # [S]
-    set_index = torch.where(is_fg, px.box, px.box + K)
-    slot = base.index_select(0, set_index).add_(torch.where(is_fg, fg_before, bg_before))
+    base = first - torch.cat([fg_start + 1, bg_before[start]])  # [S]: fg rows count from 1 in fg_upto
+    set_index = torch.add(px.box, ~is_fg, alpha=K)  # fg of box k: set k, bg: set K + k
+    slot = base.index_select(0, set_index).add_(torch.where(is_fg, fg_upto, bg_before, out=bg_before))
     pixel = px.pixel.new_zeros(present.numel()).scatter_(0, slot, px.pixel).view_as(present)
     # padding (only in the last block of a set) repeats the set's first pixel: a scatter over whole fg blocks
     # then touches fg pixels only
@@ -271,6 +270,34 @@ def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
     last_block = (first + count - 1).div(BLOCK, rounding_mode="floor")[filled]
     pixel[last_block] = torch.where(present[last_block], pixel[last_block], pixel.view(-1)[first[filled]][:, None])
     return Blocks(pixel, present, set_of, count, first)
+
+
+class _GatherVectors(torch.autograd.Function):
+    """`residual.view(-1)` at `axis0 + a*H*W` for the axes a = 0, 1, 2 -> [3, n], gradient by `index_add_`.
+
+    Three gathers with one index (an offset view per axis) instead of one gather with a `[3, n]` index: no
+    index three times the size of the box pixels to build and hold.
+    """
+
+    @staticmethod
+    def forward(ctx, residual: torch.Tensor, axis0: torch.Tensor) -> torch.Tensor:
+        plane = residual.shape[2] * residual.shape[3]
+        flat = residual.reshape(-1)
+        out = residual.new_empty(3, len(axis0))
+        for a in range(3):
+            torch.index_select(flat[a * plane :], 0, axis0, out=out[a])
+        ctx.save_for_backward(axis0)
+        ctx.shape = residual.shape
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        (axis0,) = ctx.saved_tensors
+        plane = ctx.shape[2] * ctx.shape[3]
+        grad_residual = grad.new_zeros(ctx.shape.numel())
+        for a in range(3):
+            grad_residual[a * plane :].index_add_(0, axis0, grad[a])
+        return grad_residual.view(ctx.shape), None
 
 
 def gather_vectors(residual: torch.Tensor, pixel: torch.Tensor, image: torch.Tensor | None = None) -> torch.Tensor:
@@ -284,8 +311,7 @@ def gather_vectors(residual: torch.Tensor, pixel: torch.Tensor, image: torch.Ten
     _, _, H, W = residual.shape
     image = pixel // (H * W) if image is None else image
     axis0 = torch.add(pixel, image, alpha=2 * H * W)  # axis 0 of the pixel in residual.view(-1)
-    index = axis0 + torch.arange(0, 3 * H * W, H * W, device=pixel.device).view(3, *([1] * pixel.dim()))
-    return residual.reshape(-1).index_select(0, index.view(-1)).view(3, *pixel.shape).movedim(0, -1)
+    return _GatherVectors.apply(residual, axis0.reshape(-1)).view(3, *pixel.shape).movedim(0, -1)
 
 
 def select_blocks(v: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

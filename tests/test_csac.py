@@ -13,10 +13,12 @@ from dacsac_lite.csac import (
     contrastive_penalty,
     csac_loss,
     draw_queries,
+    gather_vectors,
     inlier_score,
     motion_segmentation,
     otsu_foreground,
     relative_l1,
+    scaled_inlier_score,
     set_blocks,
 )
 
@@ -73,6 +75,26 @@ def test_inlier_score_values():
     expected = torch.tensor([F0, 0.5, _F(1.0)], dtype=torch.float64)
     assert torch.allclose(inlier_score(x), expected, atol=1e-12)
     assert inlier_score(torch.tensor(0.1), alpha=10.0, beta=0.5).item() == pytest.approx(1 - 1 / (1 + math.exp(4)))
+
+
+def test_scaled_inlier_score_is_eq4_and_saturates_without_nan():
+    x = torch.tensor([0.0, 0.2, 1.0, 50.0, 1e30], dtype=torch.float64)
+    expected = torch.tensor([_F(0.0), 0.5, _F(1.0), 0.0, 0.0], dtype=torch.float64)
+    assert torch.allclose(scaled_inlier_score(30.0 * x, 30.0, 0.2), expected, atol=1e-12)
+    far = scaled_inlier_score(torch.tensor([1e4, 1e38]), 30.0, 0.2)  # float32, far past the overflow of exp
+    assert torch.isfinite(far).all() and far.max() < 1e-30
+
+
+def test_gather_vectors_by_hand_and_its_gradient():
+    residual = torch.arange(2 * 3 * 2 * 3, dtype=torch.float64).view(2, 3, 2, 3)
+    pixel = torch.tensor([[0, 4], [6, 11]])  # (b, v, u) = (0,0,0), (0,1,1), (1,0,0), (1,1,2)
+    v = gather_vectors(residual, pixel)
+    assert v.shape == (2, 2, 3)
+    assert v[0, 1].tolist() == residual[0, :, 1, 1].tolist() and v[1, 1].tolist() == residual[1, :, 1, 2].tolist()
+    assert torch.equal(gather_vectors(residual, pixel, torch.tensor([[0], [1]])), v)
+    r = torch.randn(2, 3, 2, 3, dtype=torch.float64, requires_grad=True)
+    twice = torch.tensor([3, 3, 7])  # a pixel gathered twice gets both gradients
+    assert torch.autograd.gradcheck(lambda x: gather_vectors(x, twice), (r,))
 
 
 def test_relative_l1_values_and_eps():
