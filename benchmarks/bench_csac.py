@@ -276,14 +276,14 @@ def num_queries_effect(args) -> list[dict]:
     N = args.num_hypotheses
     _, blocks, q, _, _ = _score_parts(residual, depth, boxes, N)
     nonempty = blocks.count > 0
-    is_bg = torch.arange(len(nonempty)) % 2 == 1
+    is_bg = torch.arange(len(nonempty)) >= len(nonempty) // 2  # sets: fg of every box, then bg
     kinds = {"fg": nonempty & ~is_bg, "bg": nonempty & is_bg}
 
     def exact_score(chosen):  # Eq. 3 of one hypothesis per set, on every vector
         return csac.hypothesis_scores(q, blocks.present, blocks.set_of, chosen[:, None, :], 30.0, 0.2)[:, 0]
 
     def hypotheses(out):
-        return torch.stack([out.fg_hypothesis, out.bg_hypothesis], 1).view(-1, 3)
+        return torch.cat([out.fg_hypothesis, out.bg_hypothesis])
 
     summary = []
     for Q in args.num_queries:
@@ -318,8 +318,8 @@ def main(argv: list[str] | None = None) -> dict:
     args.batch, args.boxes, args.num_hypotheses = 4, 8, csac.DEFAULT_NUM_HYPOTHESES
     args.sizes = [(64, 208)] if args.quick else [(128, 416), (256, 832)]
     args.repeats = 2 if args.quick else 15
-    args.seeds = 3 if args.quick else 20
-    args.scenes = 1 if args.quick else 3
+    args.seeds = 3 if args.quick else 40
+    args.scenes = 1 if args.quick else 5
     args.tradeoff = [8, 32] if args.quick else [8, 16, 32, 64, 128]
     args.num_queries = [64] if args.quick else [32, 64, 128, 256]
 

@@ -163,7 +163,9 @@ def box_pixels(boxes: list[torch.Tensor], height: int, width: int, device: torch
     step = torch.ones(P, dtype=torch.long, device=device)
     step[first] = row_start - torch.cat([row_start.new_ones(1), row_start[:-1] + row_len[:-1]]) + 1
     pixel = torch.cumsum(step, 0)
-    box = torch.repeat_interleave(torch.arange(len(count), device=device), count, output_size=P)
+    box = torch.zeros(P, dtype=torch.long, device=device)  # the same trick: +1 at the first row of each box
+    box[(torch.cumsum(count, 0) - count)[1:]] = 1
+    box = torch.cumsum(box, 0)
     return BoxPixels(box_index, count, box, pixel)
 
 
@@ -189,22 +191,23 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
     hi = d.new_full((K,), float("-inf")).scatter_reduce(0, px.box, d, "amax")
     width = hi - lo
     width = torch.where(width > 0, width, torch.ones_like(width))
-    bin_of = (d - per_row(lo, px)).mul_(bins).div_(per_row(width, px)).long().clamp_(0, bins - 1)
+    level = (d - per_row(lo, px)).mul_(bins).div_(per_row(width, px)).clamp_(0, bins - 1)  # bin = floor(level)
     ones = d.new_ones(1).expand_as(d)  # a histogram by index_add_ (faster on CPU than bincount of int64)
-    hist = d.new_zeros(K * bins).index_add_(0, torch.add(bin_of, px.box, alpha=bins), ones).view(K, bins)
+    key = level.long().add_(px.box, alpha=bins)  # bin + bins * box
+    hist = d.new_zeros(K * bins).index_add_(0, key, ones).view(K, bins)
     hist = hist / hist.sum(1, keepdim=True)
-    level = torch.arange(bins, device=d.device, dtype=d.dtype)
+    bin_value = torch.arange(bins, device=d.device, dtype=d.dtype)
     w0 = torch.cumsum(hist, 1)[:, :-1]  # weight of the near class of the split after each bin
-    s0 = torch.cumsum(hist * level, 1)[:, :-1]
+    s0 = torch.cumsum(hist * bin_value, 1)[:, :-1]
     w1 = hist.sum(1, keepdim=True) - w0
-    s1 = (hist * level).sum(1, keepdim=True) - s0
+    s1 = (hist * bin_value).sum(1, keepdim=True) - s0
     valid = (w0 > 0) & (w1 > 0) & (hist[:, :-1] > 0)
     mean0 = s0 / torch.where(w0 > 0, w0, torch.ones_like(w0))
     mean1 = s1 / torch.where(w1 > 0, w1, torch.ones_like(w1))
     variance = torch.where(valid, w0 * w1 * (mean0 - mean1) ** 2, torch.full_like(w0, -1.0))
     best_variance, split = variance.max(1)
     split = torch.where(best_variance > 0, split, bins)  # no split: every bin is foreground
-    return bin_of <= per_row(split, px)
+    return level < per_row((split + 1).to(d.dtype), px)  # floor(level) <= split
 
 
 # ----------------------------------------------------------------------------------------------
@@ -252,20 +255,20 @@ def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
     slot is its set's first slot plus the number of earlier rows of its set in the box. Sets: fg of box k is
     set k, bg of box k is set K + k.
     """
-    K = len(px.count)
+    K, is_bg = len(px.count), ~is_fg
     fg_upto = torch.cumsum(is_fg, 0, dtype=torch.long)  # [P] fg rows up to and including each row
-    bg_before = torch.arange(len(is_fg), device=is_fg.device).sub_(fg_upto).add_(is_fg)  # bg rows before each row
+    bg_upto = torch.cumsum(is_bg, 0, dtype=torch.long)
     start = torch.cumsum(px.count, 0) - px.count  # [K] first row of each box (boxes are never empty)
     fg_start = fg_upto[start] - is_fg[start].long()  # fg rows before each box
     fg_count = fg_upto[start + px.count - 1] - fg_start
     count = torch.cat([fg_count, px.count - fg_count])
     set_of, _, present, first = block_grid(count)
-    base = first - torch.cat([fg_start + 1, bg_before[start]])  # [S]: fg rows count from 1 in fg_upto
-    set_index = torch.add(px.box, ~is_fg, alpha=K)  # fg of box k: set k, bg: set K + k
-    slot = base.index_select(0, set_index).add_(torch.where(is_fg, fg_upto, bg_before, out=bg_before))
-    pixel = px.pixel.new_zeros(present.numel()).scatter_(0, slot, px.pixel).view_as(present)
-    # padding (only in the last block of a set) repeats the set's first pixel: a scatter over whole fg blocks
-    # then touches fg pixels only
+    base = first - 1 - torch.cat([fg_start, start - fg_start])  # [S] (the cumulative sums count from 1)
+    set_index = torch.add(px.box, is_bg, alpha=K)  # fg of box k: set k, bg: set K + k
+    slot = base.index_select(0, set_index).add_(torch.where(is_fg, fg_upto, bg_upto, out=bg_upto))
+    pixel = px.pixel.new_empty(present.numel()).scatter_(0, slot, px.pixel).view_as(present)
+    # padding (only in the last block of a set, not written above) repeats the set's first pixel: a scatter over
+    # whole fg blocks then touches fg pixels only
     filled = count > 0
     last_block = (first + count - 1).div(BLOCK, rounding_mode="floor")[filled]
     pixel[last_block] = torch.where(present[last_block], pixel[last_block], pixel.view(-1)[first[filled]][:, None])
