@@ -162,10 +162,10 @@ def box_pixels(boxes: list[torch.Tensor], height: int, width: int, device: torch
     first = torch.cumsum(row_len, 0) - row_len
     step = torch.ones(P, dtype=torch.long, device=device)
     step[first] = row_start - torch.cat([row_start.new_ones(1), row_start[:-1] + row_len[:-1]]) + 1
-    pixel = torch.cumsum(step, 0)
+    pixel = step.cumsum_(0)
     box = torch.zeros(P, dtype=torch.long, device=device)  # the same trick: +1 at the first row of each box
     box[(torch.cumsum(count, 0) - count)[1:]] = 1
-    box = torch.cumsum(box, 0)
+    box = box.cumsum_(0)
     return BoxPixels(box_index, count, box, pixel)
 
 
