@@ -11,11 +11,29 @@ backward. Also measures:
 - `num_queries` (score estimated on a random subset of the set): how often the chosen hypothesis changes,
   and the exact Eq. 3 score of the hypothesis it picks relative to the exact choice.
 
-Prints tables and writes `benchmarks/results/csac.json`.
+Speed-ups are medians over 15 rounds of the ratio of two CPU times measured back to back (with quartiles),
+because this machine's speed drifts by +-30 % over minutes. Prints tables and writes
+`benchmarks/results/csac.json` (including the `MALLOC_*` environment, see below).
 
     python benchmarks/bench_csac.py                  # full run, CPU, 1 thread
     python benchmarks/bench_csac.py --quick          # smoke run: small images, few repeats
     python benchmarks/bench_csac.py --device cuda    # also time the library on the GPU (loop stays on CPU)
+
+The allocator matters for the vectorised code, not for the loop: glibc's malloc hands the freed heap of one
+call back to the system, so the next call page-faults its ~50 MB of P-sized temporaries afresh (the loop's
+temporaries are small and reused). A long-running training process keeps its heap; to measure that case:
+
+    MALLOC_TRIM_THRESHOLD_=1000000000 MALLOC_MMAP_THRESHOLD_=1000000000 python benchmarks/bench_csac.py
+
+Measured on this project's 2-core CPU, 1 thread, idle machine (2026-12-14), batch 4, 8 boxes per image;
+speed-up of the median round over the loop, default malloc / heap kept:
+
+| | 416x128 | 832x256 |
+|---|---|---|
+| exact (32 hypotheses) | 8.4x / 9.7x | 4.6x / 5.8x |
+| num_queries 32, 64, 128, 256 | 13.9-16.9x / 16.3-19.2x | 9.0-9.6x / 11.7-12.4x |
+| exact over the one-pass floor | 15.4 / 14.1 | 15.0 / 13.0 |
+| peak memory, exact / loop (MB) | 13.1 / 10.1 | 47.2 / 44.6 |
 """
 
 from __future__ import annotations
@@ -24,6 +42,7 @@ import argparse
 import ctypes
 import json
 import math
+import os
 import platform
 import re
 import statistics
@@ -326,6 +345,7 @@ def main(argv: list[str] | None = None) -> dict:
     result = {
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "torch": torch.__version__,
                     "threads": torch.get_num_threads(), "device": args.device,
+                    "malloc_env": {k: v for k, v in os.environ.items() if k.startswith("MALLOC_")},
                     "gpu": torch.cuda.get_device_name() if args.device.startswith("cuda") else None},
         "speed": [],
     }

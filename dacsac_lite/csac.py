@@ -11,15 +11,16 @@ How the batch is laid out (no Python loop over boxes or hypotheses):
 - every pixel of every box is one row of a packed list of `P` box pixels, box after box, row-major inside a
   box (a pixel in two boxes is two rows); `P` is "the number of box pixels in the batch" that normalises
   the loss; Otsu's split runs on this list with one histogram per box;
-- box `k` owns two sets, foreground `2k` and background `2k + 1`; a counting sort (cumulative sums, no
-  sort, no padding to the largest set) puts the rows of each set, in their order in the box, into blocks of
-  `BLOCK` slots of one set (only the last block of a set is padded, and masked), so every per-set computation
-  is a broadcast of one vector per block against `[blocks, BLOCK]` vectors;
+- with K boxes, box `k` owns two sets, foreground `k` and background `K + k`; a counting sort (cumulative
+  sums, no sort, no padding to the largest set) puts the rows of each set, in their order in the box, into
+  blocks of `BLOCK` slots of one set (only the last block of a set is padded, and masked), so every per-set
+  computation is a broadcast of one vector per block against `[blocks, BLOCK]` vectors, and the blocks of
+  all foreground sets come before those of the background sets;
 - motion vectors are gathered once from `residual` and kept axis by axis (`[3, ...]` storage seen as
   `[..., 3]`), so that the broadcasts of Eq. 3 read contiguous memory;
 - hypotheses are a dense `[sets, M]` table; the scores of a chunk of blocks are one `[blocks, M, BLOCK]`
   tensor, summed over the block (a batched mat-vec) and added to the block's set. Chunks bound the memory
-  of that, the only quadratic part, to about `chunk_size` score entries at a time (Eq. 4 runs in place).
+  of that, the only quadratic part, to about `chunk_size` score entries at a time.
 
 Conventions and edge cases (all finite, all differentiable in `residual`):
 
@@ -56,7 +57,7 @@ SIGMOID_LIMIT = 80.0
 OTSU_BINS = 256  # histogram bins of Otsu's method, as kornia.filters.otsu_threshold
 BLOCK = 64  # query vectors per block of the score computation
 DEFAULT_NUM_HYPOTHESES = 32  # chosen from the measurement in benchmarks/bench_csac.py (see csac_loss)
-DEFAULT_CHUNK_SIZE = 2**18  # score entries ([blocks, hypotheses, BLOCK]) computed at a time (measured)
+DEFAULT_CHUNK_SIZE = 2**17  # score entries ([blocks, hypotheses, BLOCK]) computed at a time (measured, see csac_loss)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -191,7 +192,8 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
     hi = d.new_full((K,), float("-inf")).scatter_reduce(0, px.box, d, "amax")
     width = hi - lo
     width = torch.where(width > 0, width, torch.ones_like(width))
-    level = (d - per_row(lo, px)).mul_(bins).div_(per_row(width, px)).clamp_(0, bins - 1)  # bin = floor(level)
+    lo_row = per_row(lo, px)
+    level = torch.sub(d, lo_row, out=lo_row).mul_(bins).div_(per_row(width, px)).clamp_(0, bins - 1)  # floor = bin
     ones = d.new_ones(1).expand_as(d)  # a histogram by index_add_ (faster on CPU than bincount of int64)
     key = level.long().add_(px.box, alpha=bins)  # bin + bins * box
     hist = d.new_zeros(K * bins).index_add_(0, key, ones).view(K, bins)
@@ -392,7 +394,8 @@ def hypothesis_scores(
 
     q [nb,BLOCK,3] query vectors in blocks of one set, present [nb,BLOCK], block_set [nb], hypotheses [S,M,3]
     (both fastest stored axis by axis, as `gather_vectors` gives them). A chunk of blocks is scored as one
-    `[blocks, M, BLOCK]` tensor (Eq. 4 in place on it), summed over BLOCK and added to its sets.
+    `[blocks, M, BLOCK]` tensor (alpha folded into the distance, see `scaled_inlier_score`), summed over BLOCK
+    (a batched mat-vec) and added to its sets.
     """
     S, M, _ = hypotheses.shape
     weight = present.to(q.dtype).unsqueeze(-1)  # [nb, BLOCK, 1]: 0 on padding
@@ -530,15 +533,17 @@ def csac_loss(
     every vector); `None` = exact. The hypothesis search runs without gradient; `loss` is differentiable in
     `residual` (not in depth: Otsu's split is a hard decision).
 
-    Default `num_hypotheses = 32` (the paper does not give it): the smallest count whose loss spread over
-    generator seeds and gap to the exhaustive loss are both below 3 %. Measured by benchmarks/bench_csac.py on
-    3 scenes of 4 images x 8 car-like boxes at 416x128, 20 seeds each (relative std of the loss, mean relative
-    gap to the exhaustive loss, CPU time of forward + backward relative to 32 hypotheses, 1 thread):
-    8: 10.8 %, 13.9 %, 0.64; 16: 5.8 %, 5.7 %, 0.74; 32: 2.5 %, 2.4 %, 1; 64: 1.6 %, 1.9 %, 1.56;
-    128: 0.9 %, 1.2 %, 2.45. Beyond 32 the spread falls slowly while the score stage grows linearly.
+    Default `num_hypotheses = 32` (the paper does not give it): the knee of the trade-off between the loss's
+    dependence on the draw and time. Measured by benchmarks/bench_csac.py on 5 scenes of 4 images x 8
+    car-like boxes at 416x128, 40 seeds each (relative std of the loss, mean relative gap to the exhaustive
+    loss, CPU time of forward + backward relative to 32 hypotheses, 1 thread): 8: 8.7 %, 13.8 %, 0.59;
+    16: 6.3 %, 7.1 %, 0.73; 32: 3.0 %, 3.4 %, 1; 64: 2.0 %, 2.2 %, 1.51; 128: 1.3 %, 1.5 %, 2.36. From 16 to
+    32 the spread halves for 1.37x the time; from 32 to 64 it falls by only a third for 1.51x the time.
 
-    `num_queries` is not recommended for training: on the same scenes it changes the chosen hypothesis of
-    56-84 % of the sets and the loss by 17-44 % (32 to 256 queries), for about 2x speed on CPU (2.1-2.3x).
+    `num_queries` is not recommended for training: on one such scene it changes the chosen hypothesis of
+    52-86 % of the sets and the loss by 18-39 % (256 down to 32 queries), for about 2x speed on CPU.
+    `chunk_size` default 2^17: 19.7 ms at 416x128 against 20.5 (2^16) and 21.6 (2^18); 2^17 and 2^18 equal
+    at 832x256 (forward + backward, median of 8).
     """
     _check_inputs(residual, depth, boxes)
     if num_hypotheses is not None and num_hypotheses < 1:
