@@ -286,14 +286,10 @@ def pair_panel(frames: Frames, pred: Predictions, t: int, ranges: ColourRanges) 
     viz.show_image(axes[0, 0], image, f"frame {frames.names[t]}" + (f": {len(frames.boxes[t])} boxes" if frames.boxes else ""))
     if frames.boxes is not None:
         viz.draw_boxes(axes[0, 0], frames.boxes[t])
-    viz.show_depth(axes[0, 1], pred.depth[t], "depth (monocular scale)", vmax=ranges.inv_depth_max)
-    title = (f"residual motion {frames.names[t]} → {frames.names[t + 1]} (full colour: |t_res| = {ranges.motion_max:.3g})"
-             if pred.residual_enabled else "residual motion: branch off (phase-1 checkpoint)")
-    viz.show_image(axes[1, 0], viz.motion_to_rgb(pred.residual[t], "xz", ranges.motion_max), title)
-    key = axes[1, 0].inset_axes([0.84, 0.03, 0.15, 0.94])  # the colour key: hue = direction, centre = no motion
-    viz.show_image(key, viz.color_wheel(64, "motion"), None)
-    key.text(63, 32, "+x", fontsize=7, ha="right", va="center", color="white")
-    key.text(32, 63, "+z", fontsize=7, ha="center", va="bottom", color="white")
+    viz.show_depth(axes[0, 1], pred.depth[t], "depth (monocular scale)", vmax=ranges.inv_depth_max, unit="net. units")
+    title = (f"residual motion {frames.names[t]} → {frames.names[t + 1]}" if pred.residual_enabled
+             else "residual motion: branch off (phase-1 checkpoint)")
+    viz.show_motion(axes[1, 0], pred.residual[t], title, "xz", ranges.motion_max, unit="net. units")
     if pred.inliers is not None:
         viz.show_image(axes[1, 1], viz.overlay_mask(image, pred.inliers[t]), "CSAC inlier score (red = 1) in the boxes")
         viz.draw_boxes(axes[1, 1], frames.boxes[t])

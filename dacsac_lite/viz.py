@@ -254,15 +254,17 @@ def depth_ticks(vmax: float, min_gap: float = 0.12) -> list[float]:
 
 
 def show_depth(
-    ax, depth, title: str | None = None, vmax: float | None = None, colorbar: bool = True, cmap: str = "magma"
+    ax, depth, title: str | None = None, vmax: float | None = None, colorbar: bool = True, cmap: str = "magma",
+    unit: str = "m",
 ) -> None:
-    """Depth as `depth_to_rgb`, with a colour bar whose ticks read in metres (`depth_ticks`)."""
+    """Depth as `depth_to_rgb`, with a colour bar whose ticks read in `unit` (`depth_ticks`; metres by default,
+    the network's own units for a monocular depth that was not scaled)."""
     d = _map(depth, "depth")
     vmax = depth_range(d)[1] if vmax is None else vmax
     show_image(ax, depth_to_rgb(d, vmax, cmap), title)
     if colorbar:
         metres = depth_ticks(vmax)
-        add_colorbar(ax, cmap, 0.0, vmax, "depth (m)", [1.0 / m for m in metres], [f"{m:g}" for m in metres])
+        add_colorbar(ax, cmap, 0.0, vmax, f"depth ({unit})", [1.0 / m for m in metres], [f"{m:g}" for m in metres])
 
 
 def draw_motion_key(ax, plane: str = "xz", max_norm: float | None = None, unit: str = "m") -> None:
@@ -282,15 +284,16 @@ def draw_motion_key(ax, plane: str = "xz", max_norm: float | None = None, unit: 
 
 
 def show_motion(
-    ax, motion, title: str | None = None, plane: str = "xz", max_norm: float | None = None, key: bool = True
+    ax, motion, title: str | None = None, plane: str = "xz", max_norm: float | None = None, key: bool = True,
+    unit: str = "m",
 ) -> float:
     """A 3D motion field as `motion_to_rgb`, with its colour key (`draw_motion_key`) unless `key` is False.
 
-    `max_norm` (m) is the norm at full colour, by default the field's largest; returns the one used.
+    `max_norm` (in `unit`) is the norm at full colour, by default the field's largest; returns the one used.
     """
     rgb = motion_to_rgb(motion, plane, max_norm)  # checks the field; its default scale is the largest norm
     scale = float(np.linalg.norm(_array(motion, "motion"), axis=0).max()) if max_norm is None else max_norm
     show_image(ax, rgb, title)
     if key:
-        draw_motion_key(ax, plane, scale)
+        draw_motion_key(ax, plane, scale, unit)
     return scale
