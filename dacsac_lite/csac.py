@@ -193,7 +193,8 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
     width = hi - lo
     width = torch.where(width > 0, width, torch.ones_like(width))
     lo_row = per_row(lo, px)
-    level = torch.sub(d, lo_row, out=lo_row).mul_(bins).div_(per_row(width, px)).clamp_(0, bins - 1)  # floor = bin
+    # the bin of each row is floor(level)
+    level = torch.sub(d, lo_row, out=lo_row).mul_(bins).div_(per_row(width, px)).clamp_(0, bins - 1)
     ones = d.new_ones(1).expand_as(d)  # a histogram by index_add_ (faster on CPU than bincount of int64)
     key = level.long().add_(px.box, alpha=bins)  # bin + bins * box
     hist = d.new_zeros(K * bins).index_add_(0, key, ones).view(K, bins)
