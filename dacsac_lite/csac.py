@@ -184,7 +184,7 @@ def otsu_foreground(depth: torch.Tensor, px: BoxPixels, bins: int = OTSU_BINS) -
     cannot be split (one pixel, constant depth) has no background, so it is all foreground here. kornia's
     function thresholds planes of one common size (an `[n, N]` row per plane); boxes differ in size, padding
     would put the pad values into the histograms, and one call per box is the Python loop this module avoids.
-    So this is the same method on the packed layout, one histogram per box by `bincount`; the tests check it
+    So this is the same method on the packed layout, one histogram per box by `index_add_`; the tests check it
     against kornia box by box (foreground here = not kornia's `x > threshold`).
     """
     d, K = depth.detach(), len(px.count)

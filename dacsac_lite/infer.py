@@ -69,6 +69,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 CSAC_SEED = 0  # the hypotheses of CSAC come from a generator with this seed: the same run, the same inliers
 CHUNK = 8  # frames (or frame pairs) per network call
 MOTION_PERCENTILE = 99.0  # the residual colour scale saturates at this percentile of |t_res| over the sequence
+NETWORK_UNITS = "net. units"  # label of monocular depth and motion: the network's own scale, not metres
 
 
 @dataclass
@@ -286,10 +287,10 @@ def pair_panel(frames: Frames, pred: Predictions, t: int, ranges: ColourRanges) 
     viz.show_image(axes[0, 0], image, f"frame {frames.names[t]}" + (f": {len(frames.boxes[t])} boxes" if frames.boxes else ""))
     if frames.boxes is not None:
         viz.draw_boxes(axes[0, 0], frames.boxes[t])
-    viz.show_depth(axes[0, 1], pred.depth[t], "depth (monocular scale)", vmax=ranges.inv_depth_max, unit="net. units")
+    viz.show_depth(axes[0, 1], pred.depth[t], "depth (monocular scale)", vmax=ranges.inv_depth_max, unit=NETWORK_UNITS)
     title = (f"residual motion {frames.names[t]} → {frames.names[t + 1]}" if pred.residual_enabled
              else "residual motion: branch off (phase-1 checkpoint)")
-    viz.show_motion(axes[1, 0], pred.residual[t], title, "xz", ranges.motion_max, unit="net. units")
+    viz.show_motion(axes[1, 0], pred.residual[t], title, "xz", ranges.motion_max, unit=NETWORK_UNITS)
     if pred.inliers is not None:
         viz.show_image(axes[1, 1], viz.overlay_mask(image, pred.inliers[t]), "CSAC inlier score (red = 1) in the boxes")
         viz.draw_boxes(axes[1, 1], frames.boxes[t])
