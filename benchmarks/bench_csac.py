@@ -194,9 +194,9 @@ def _score_parts(residual, depth, boxes, num_hypotheses: int):
     B, _, H, W = residual.shape
     px = csac.box_pixels(boxes, H, W, residual.device)
     blocks = csac.set_blocks(csac.otsu_foreground(depth.reshape(-1)[px.pixel], px), px)
-    q = csac.gather_vectors(residual, blocks.pixel)
+    q = csac.gather_vectors(residual, csac.vector_index(blocks.pixel, H, W))
     gen = torch.Generator(device=residual.device).manual_seed(0)
-    hyp = csac.gather_vectors(residual, csac.draw_hypotheses(blocks, num_hypotheses, gen)[0])
+    hyp = csac.gather_vectors(residual, csac.vector_index(csac.draw_hypotheses(blocks, num_hypotheses, gen)[0], H, W))
     return px, blocks, q, hyp, lambda: csac.hypothesis_scores(q, blocks.present, blocks.set_of, hyp, 30.0, 0.2)
 
 

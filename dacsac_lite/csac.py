@@ -17,7 +17,8 @@ How the batch is laid out (no Python loop over boxes or hypotheses):
   computation is a broadcast of one vector per block against `[blocks, BLOCK]` vectors, and the blocks of
   all foreground sets come before those of the background sets;
 - motion vectors are gathered once from `residual` and kept axis by axis (`[3, ...]` storage seen as
-  `[..., 3]`), so that the broadcasts of Eq. 3 read contiguous memory;
+  `[..., 3]`), so that the broadcasts of Eq. 3 read contiguous memory; the loss is one autograd node
+  (`_PenaltySum`) whose backward adds the gradient of Eq. 5 axis by axis straight into that of `residual`;
 - hypotheses are a dense `[sets, M]` table; the scores of a chunk of blocks are one `[blocks, M, BLOCK]`
   tensor, summed over the block (a batched mat-vec) and added to the block's set. Chunks bound the memory
   of that, the only quadratic part, to about `chunk_size` score entries at a time.
@@ -46,6 +47,7 @@ differently from run to run; identical hypotheses give identical refinements, so
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -103,8 +105,8 @@ def magnitude(v: torch.Tensor) -> torch.Tensor:
     """
     square = v[..., 0] * v[..., 0]
     for a in (1, 2):
-        square = square.addcmul(v[..., a], v[..., a])
-    return square.clamp_min(torch.finfo(v.dtype).tiny).sqrt()
+        square.addcmul_(v[..., a], v[..., a])  # in place on a fresh tensor (autograd keeps v, not square)
+    return square.clamp_min(torch.finfo(v.dtype).tiny).sqrt_()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -254,21 +256,23 @@ def block_grid(count: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.T
 def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
     """Algorithm 1, lines 4-5: the foreground and background motion sets of every box, in blocks.
 
-    The rows of each set keep their order in the box (a stable counting sort, by cumulative sums): a row's
+    The rows of each set keep their order in the box (a stable counting sort, by one cumulative sum): a row's
     slot is its set's first slot plus the number of earlier rows of its set in the box. Sets: fg of box k is
     set k, bg of box k is set K + k.
     """
-    K, is_bg = len(px.count), ~is_fg
-    fg_upto = torch.cumsum(is_fg, 0, dtype=torch.long)  # [P] fg rows up to and including each row
-    bg_upto = torch.cumsum(is_bg, 0, dtype=torch.long)
+    K, P = len(px.count), len(is_fg)
+    upto = is_fg.long().cumsum_(0)  # [P] fg rows up to and including each row
     start = torch.cumsum(px.count, 0) - px.count  # [K] first row of each box (boxes are never empty)
-    fg_start = fg_upto[start] - is_fg[start].long()  # fg rows before each box
-    fg_count = fg_upto[start + px.count - 1] - fg_start
+    fg_before = upto[start] - is_fg[start].long()  # fg rows before each box
+    fg_count = upto[start + px.count - 1] - fg_before
     count = torch.cat([fg_count, px.count - fg_count])
     set_of, _, present, first = block_grid(count)
-    base = first - 1 - torch.cat([fg_start, start - fg_start])  # [S] (the cumulative sums count from 1)
-    set_index = torch.add(px.box, is_bg, alpha=K)  # fg of box k: set k, bg: set K + k
-    slot = base.index_select(0, set_index).add_(torch.where(is_fg, fg_upto, bg_upto, out=bg_upto))
+    # row i of box k: fg slot first[k] + (upto[i] - fg_before[k]) - 1 (its rank among the box's fg rows), bg slot
+    # first[K + k] + (i - start[k]) - (upto[i] - fg_before[k]) (its rank among the box's bg rows)
+    bg_slot = torch.arange(P, device=is_fg.device).add_((first[K:] - start + fg_before).index_select(0, px.box))
+    bg_slot.sub_(upto)
+    fg_slot = upto.add_((first[:K] - fg_before - 1).index_select(0, px.box))  # upto is not needed any more
+    slot = torch.where(is_fg, fg_slot, bg_slot, out=fg_slot)
     pixel = px.pixel.new_empty(present.numel()).scatter_(0, slot, px.pixel).view_as(present)
     # padding (only in the last block of a set, not written above) repeats the set's first pixel: a scatter over
     # whole fg blocks then touches fg pixels only
@@ -278,46 +282,42 @@ def set_blocks(is_fg: torch.Tensor, px: BoxPixels) -> Blocks:
     return Blocks(pixel, present, set_of, count, first)
 
 
-class _GatherVectors(torch.autograd.Function):
-    """`residual.view(-1)` at `axis0 + a*H*W` for the axes a = 0, 1, 2 -> [3, n], gradient by `index_add_`.
+def vector_index(pixel: torch.Tensor, height: int, width: int, image: torch.Tensor | None = None) -> torch.Tensor:
+    """Where the vector of each flat pixel `b*H*W + v*W + u` [...] starts in `residual.view(-1)` -> long [...].
 
-    Three gathers with one index (an offset view per axis) instead of one gather with a `[3, n]` index: no
-    index three times the size of the box pixels to build and hold.
-    """
-
-    @staticmethod
-    def forward(ctx, residual: torch.Tensor, axis0: torch.Tensor) -> torch.Tensor:
-        plane = residual.shape[2] * residual.shape[3]
-        flat = residual.reshape(-1)
-        out = residual.new_empty(3, len(axis0))
-        for a in range(3):
-            torch.index_select(flat[a * plane :], 0, axis0, out=out[a])
-        ctx.save_for_backward(axis0)
-        ctx.shape = residual.shape
-        return out
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor):
-        (axis0,) = ctx.saved_tensors
-        plane = ctx.shape[2] * ctx.shape[3]
-        grad_residual = grad.new_zeros(ctx.shape.numel())
-        for a in range(3):
-            grad_residual[a * plane :].index_add_(0, axis0, grad[a])
-        return grad_residual.view(ctx.shape), None
-
-
-def gather_vectors(residual: torch.Tensor, pixel: torch.Tensor, image: torch.Tensor | None = None) -> torch.Tensor:
-    """The motion vectors of residual [B,3,H,W] at flat pixels `b*H*W + v*W + u` [...] -> [...,3].
-
+    Axis 0 of pixel `(b, v, u)` of a `[B,3,H,W]` field is at `b*3*H*W + v*W + u`; axis `a` is `a*H*W` further.
     `image`: the image `b` of each pixel (broadcast against `pixel`) where the caller knows it (one per block),
-    which saves an integer division per pixel. Stored axis by axis (a view of a `[3, ...]` tensor), so that
-    each `v[..., a]` is contiguous: the broadcasts of Eq. 3 run over contiguous memory. Differentiable in
-    `residual`.
+    which saves an integer division per pixel.
     """
-    _, _, H, W = residual.shape
-    image = pixel // (H * W) if image is None else image
-    axis0 = torch.add(pixel, image, alpha=2 * H * W)  # axis 0 of the pixel in residual.view(-1)
-    return _GatherVectors.apply(residual, axis0.reshape(-1)).view(3, *pixel.shape).movedim(0, -1)
+    image = pixel // (height * width) if image is None else image
+    return torch.add(pixel, image, alpha=2 * height * width)
+
+
+def gather_vectors(residual: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """The motion vectors of residual [B,3,H,W] at `index = vector_index(...)` [...] -> [...,3], no gradient.
+
+    Three gathers with one index (an offset view per axis), stored axis by axis (a view of a `[3, ...]`
+    tensor), so that each `v[..., a]` is contiguous: the broadcasts of Eq. 3 run over contiguous memory. The
+    loss takes its gradient to `residual` itself (`scatter_vectors_`, in `_PenaltySum`).
+    """
+    plane = residual.shape[2] * residual.shape[3]
+    flat, axis0 = residual.detach().reshape(-1), index.reshape(-1)
+    out = residual.new_empty(3, len(axis0))
+    for a in range(3):
+        torch.index_select(flat[a * plane :], 0, axis0, out=out[a])
+    return out.view(3, *index.shape).movedim(0, -1)
+
+
+def scatter_vectors_(out: torch.Tensor, index: torch.Tensor, values: Callable[[int], torch.Tensor]) -> torch.Tensor:
+    """The adjoint of `gather_vectors`: adds `values(a)` [...] to axis `a` of the vectors at `index` of
+    `out` [B,3,H,W], in place (a pixel gathered twice gets both) -> out.
+
+    `values` gives one axis at a time, so that a gradient `dL/dv_q` never exists as a whole `[..., 3]` tensor.
+    """
+    plane, flat, axis0 = out.shape[2] * out.shape[3], out.view(-1), index.reshape(-1)
+    for a in range(3):  # scatter_add_: the same sums as index_add_, faster on CPU (measured 0.8 vs 1.4 ms)
+        flat[a * plane :].scatter_add_(0, axis0, values(a).reshape(-1))
+    return out
 
 
 def select_blocks(v: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
@@ -429,7 +429,7 @@ def refine(q: torch.Tensor, weight: torch.Tensor, block_set: torch.Tensor, best:
     """
     S = len(best)
     total = best.new_zeros(S).index_add_(0, block_set, weight.sum(1))
-    per_block = torch.bmm(q.movedim(-1, 0).transpose(0, 1), weight.unsqueeze(-1)).squeeze(-1)  # [nb,3] sum w q
+    per_block = torch.stack([(q[..., a] * weight).sum(1) for a in range(3)], 1)  # [nb,3]: sum of w q per block
     weighted = best.new_zeros(S, 3).index_add_(0, block_set, per_block)
     mean = weighted / total.clamp_min(torch.finfo(best.dtype).tiny)[:, None]
     return torch.where((total > 0)[:, None], mean, best)
@@ -440,31 +440,76 @@ def refine(q: torch.Tensor, weight: torch.Tensor, block_set: torch.Tensor, best:
 # ----------------------------------------------------------------------------------------------
 
 
-class _Eq5Penalty(torch.autograd.Function):
-    """Eq. 5 with its gradient in closed form: a few passes over the vectors instead of autograd's ~15 steps.
+def _eq5(
+    v: torch.Tensor, m_bar: torch.Tensor, side: torch.Tensor, alpha: float, beta: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 5 per vector and the factor of its gradient -> (p [...], slope [...]), dp/dv_q = p (1 - p) slope v_q.
 
     With m = |v_q|, gap = side * (|v_bar| - m) and p = sigmoid(alpha * (max(gap, 0) - beta)) = 1 - F(gap):
-    dp/dv_q = -alpha * p * (1 - p) * side * [gap >= 0] * v_q / m  (0 where the hinge is closed, and at v_q = 0).
-    The forward computes z = alpha * (gap - beta) in one pass (`side`, `m_bar` are small broadcasts) and
-    p = sigmoid(max(z, -alpha * beta)), the hinge moved inside: the same value, and no 1 - F cancellation
-    (z is also clamped to `SIGMOID_LIMIT` above, where p = 1 in float32 anyway).
+    dp/dv_q = -alpha * p * (1 - p) * side * [gap >= 0] * v_q / m, so slope = -alpha * side * [gap >= 0] / m (0
+    where the hinge is closed; at v_q = 0, m is tiny and v_q = 0, so the gradient is 0). z = alpha * (gap - beta)
+    takes one pass (`side`, `m_bar` are small broadcasts) and p = sigmoid(max(z, -alpha * beta)), the hinge moved
+    inside: the same value, and no 1 - F cancellation (z is also clamped to `SIGMOID_LIMIT` above, where p = 1 in
+    float32 anyway).
     """
+    m = magnitude(v)
+    scale = side * alpha
+    z = torch.addcmul(scale * m_bar - alpha * beta, scale, m, value=-1.0)  # alpha * (gap - beta)
+    slope = torch.where(z >= -alpha * beta, -scale, 0.0).div_(m)  # gap >= 0: the hinge is open
+    return z.clamp_(-alpha * beta, max(SIGMOID_LIMIT, -alpha * beta)).sigmoid_(), slope
+
+
+def _eq5_coefficient(p: torch.Tensor, slope: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+    """`grad * dp/dv_q / v_q` = grad * p (1 - p) * slope (chain rule through `_eq5`) -> [...]."""
+    return torch.addcmul(p, p, p, value=-1.0).mul_(slope).mul_(grad)
+
+
+class _Eq5Penalty(torch.autograd.Function):
+    """Eq. 5 per vector with its gradient in closed form (`_eq5`): a few passes instead of autograd's ~15 steps."""
 
     @staticmethod
     def forward(ctx, v: torch.Tensor, m_bar: torch.Tensor, side: torch.Tensor, alpha: float, beta: float):
-        m = magnitude(v)
-        scale = side * alpha
-        z = torch.addcmul(scale * m_bar - alpha * beta, scale, m, value=-1.0)  # alpha * (gap - beta)
-        hinge_open = z >= -alpha * beta  # gap >= 0
-        p = z.clamp_(-alpha * beta, max(SIGMOID_LIMIT, -alpha * beta)).sigmoid_()
-        ctx.save_for_backward(v, m, hinge_open, p, scale)
+        p, slope = _eq5(v, m_bar, side, alpha, beta)
+        ctx.save_for_backward(v, p, slope)
         return p
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
-        v, m, hinge_open, p, scale = ctx.saved_tensors
-        coef = torch.addcmul(p, p, p, value=-1.0).mul_(grad).mul_(hinge_open).mul_(-scale).div_(m)  # dp/dm
-        return (coef.unsqueeze(-1) * v).sum_to_size(v.shape), None, None, None, None
+        v, p, slope = ctx.saved_tensors
+        coef = _eq5_coefficient(p, slope, grad)
+        return torch.mul(v, coef.unsqueeze(-1)).sum_to_size(v.shape), None, None, None, None
+
+
+class _PenaltySum(torch.autograd.Function):
+    """`sum_q weight_q * Eq. 5(v_q)` with `v_q` gathered from `residual` at `index`, differentiable in `residual`.
+
+    The value of `(weight * contrastive_penalty(v, ...)).sum()`, as one autograd node whose backward adds
+    `dL/dv_q` axis by axis straight into the gradient of `residual` (`scatter_vectors_`): the `[..., 3]` gradient
+    of the gathered vectors and the weighted gradient of the penalties are never formed (on CPU these fresh
+    tensors cost page faults as well as passes).
+    """
+
+    @staticmethod
+    def forward(ctx, residual, index, v, m_bar, side, weight, alpha: float, beta: float):
+        p, slope = _eq5(v, m_bar, side, alpha, beta)
+        ctx.save_for_backward(index, v, _eq5_coefficient(p, slope, weight))  # one tensor kept instead of three
+        ctx.residual_shape = residual.shape
+        return torch.dot(p.reshape(-1), weight.reshape(-1))
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        index, v, coef = ctx.saved_tensors
+        coef = coef * grad
+        out = v.new_zeros(ctx.residual_shape)
+        return scatter_vectors_(out, index, lambda a: v[..., a] * coef), None, None, None, None, None, None, None
+
+
+def _penalty_sides(
+    refined_magnitude: torch.Tensor, is_fg: torch.Tensor, eps: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """`|v_bar|` detached and `side` = +-1 / max(|v_bar|, eps) of Eq. 5 (fg: (|v_f| - |v_q|)/|v_f|, bg: the opposite)."""
+    m_bar = refined_magnitude.detach()
+    return m_bar, torch.where(is_fg, 1.0, -1.0) / m_bar.clamp_min(eps)
 
 
 def contrastive_penalty(
@@ -475,9 +520,7 @@ def contrastive_penalty(
     v [...,3] (differentiable), refined_magnitude [...] `|v_bar|` of each vector's set (detached here, clamped
     to at least `eps` in the denominator), is_fg [...] (both broadcast against `v[..., 0]`) -> [...].
     """
-    m_bar = refined_magnitude.detach()
-    side = torch.where(is_fg, 1.0, -1.0) / m_bar.clamp_min(eps)  # fg: (|v_f| - |v_q|)/|v_f|, bg: the opposite
-    return _Eq5Penalty.apply(v, m_bar, side, alpha, beta)
+    return _Eq5Penalty.apply(v, *_penalty_sides(refined_magnitude, is_fg, eps), alpha, beta)
 
 
 @dataclass
@@ -553,21 +596,21 @@ def csac_loss(
         raise ValueError(f"num_queries must be a positive int or None, got {num_queries}")
     B, _, H, W = residual.shape
     px = box_pixels(boxes, H, W, residual.device)
-    is_fg = otsu_foreground(depth.reshape(-1).index_select(0, px.pixel), px)
-    blocks = set_blocks(is_fg, px)
-    K, nfg = len(px.count), blocks.fg_blocks  # blocks [0, nfg) hold the fg sets 0..K-1, the rest bg sets K..2K-1
-    block_image = px.box_index[:, 0].index_select(0, blocks.set_of % max(K, 1))[:, None]  # [nb, 1]
-    v = gather_vectors(residual, blocks.pixel, block_image)  # [nb, BLOCK, 3], differentiable
-    block_fg = (blocks.set_of < K)[:, None]
-    present = blocks.present.to(v.dtype)  # [nb, BLOCK]: 1 on rows, 0 on padding
+    blocks = set_blocks(otsu_foreground(depth.reshape(-1).index_select(0, px.pixel), px), px)
+    K, P, box_index = len(px.count), len(px.pixel), px.box_index
+    del px  # the packed rows are in the blocks now: their memory goes back before the search
+    nfg = blocks.fg_blocks  # blocks [0, nfg) hold the fg sets 0..K-1, the rest the bg sets K..2K-1
+    block_image = box_index[:, 0].index_select(0, blocks.set_of % max(K, 1))[:, None]  # [nb, 1]
+    index = vector_index(blocks.pixel, H, W, block_image)
+    q = gather_vectors(residual, index)  # [nb, BLOCK, 3]
+    present = blocks.present.to(q.dtype)  # [nb, BLOCK]: 1 on rows, 0 on padding
     with torch.no_grad():
-        q = v.detach()
         hypothesis_pixel, valid = draw_hypotheses(blocks, num_hypotheses, generator)
-        hypotheses = gather_vectors(residual.detach(), hypothesis_pixel)  # [S, M, 3]
+        hypotheses = gather_vectors(residual, vector_index(hypothesis_pixel, H, W))  # [S, M, 3]
         query_blocks, query_vectors = blocks, q
         if num_queries is not None:
             query_blocks = draw_queries(blocks, num_queries, generator)
-            query_vectors = gather_vectors(residual.detach(), query_blocks.pixel)
+            query_vectors = gather_vectors(residual, vector_index(query_blocks.pixel, H, W))
         scores = hypothesis_scores(
             query_vectors, query_blocks.present, query_blocks.set_of, hypotheses, alpha, beta, eps, chunk_size
         )
@@ -578,8 +621,8 @@ def csac_loss(
         refined = refine(q, own, blocks.set_of, best)
         # the inlier map scores every pixel under its box's fg hypothesis: fg blocks have it, bg blocks are scored
         bg_score = block_scores(q[nfg:], present[nfg:], best[blocks.set_of[nfg:] - K], alpha, beta, eps)
-    penalty = contrastive_penalty(v, magnitude(refined)[blocks.set_of][:, None], block_fg, alpha, beta, eps)
-    loss = (penalty * present).sum() / max(len(px.pixel), 1)  # no box pixel: 0, still attached
+    sides = _penalty_sides(magnitude(refined)[blocks.set_of][:, None], (blocks.set_of < K)[:, None], eps)
+    loss = _PenaltySum.apply(residual, index, q, *sides, present, alpha, beta) / max(P, 1)  # 0 if no box pixel
     inlier_map = residual.new_zeros(B * H * W)
     inlier_map.scatter_reduce_(0, blocks.pixel[:nfg].reshape(-1), own[:nfg].reshape(-1), "amax")
     inlier_map.scatter_reduce_(0, blocks.pixel[nfg:].reshape(-1), bg_score.reshape(-1), "amax")
@@ -594,10 +637,10 @@ def csac_loss(
         bg_motion=refined[K:],
         fg_hypothesis=best[:K],
         bg_hypothesis=best[K:],
-        box_index=px.box_index,
+        box_index=box_index,
         fg_count=count[0],
         bg_count=count[1],
-        num_pixels=len(px.pixel),
+        num_pixels=P,
     )
 
 

@@ -9,6 +9,8 @@ from kornia.filters import otsu_threshold
 
 from dacsac_lite.csac import (
     BLOCK,
+    _penalty_sides,
+    _PenaltySum,
     box_pixels,
     contrastive_penalty,
     csac_loss,
@@ -19,7 +21,9 @@ from dacsac_lite.csac import (
     otsu_foreground,
     relative_l1,
     scaled_inlier_score,
+    scatter_vectors_,
     set_blocks,
+    vector_index,
 )
 
 F0 = 1.0 / (1.0 + math.exp(-30.0 * 0.2))  # inlier score of a perfect match, F(0) = 1 - sigmoid(-6)
@@ -85,16 +89,44 @@ def test_scaled_inlier_score_is_eq4_and_saturates_without_nan():
     assert torch.isfinite(far).all() and far.max() < 1e-30
 
 
-def test_gather_vectors_by_hand_and_its_gradient():
+def test_gather_vectors_by_hand_and_scatter_is_its_adjoint():
     residual = torch.arange(2 * 3 * 2 * 3, dtype=torch.float64).view(2, 3, 2, 3)
     pixel = torch.tensor([[0, 4], [6, 11]])  # (b, v, u) = (0,0,0), (0,1,1), (1,0,0), (1,1,2)
-    v = gather_vectors(residual, pixel)
+    assert vector_index(pixel, 2, 3).tolist() == [[0, 4], [18, 23]]  # b * 3*H*W + v*W + u
+    assert torch.equal(vector_index(pixel, 2, 3, torch.tensor([[0], [1]])), vector_index(pixel, 2, 3))
+    v = gather_vectors(residual, vector_index(pixel, 2, 3))
     assert v.shape == (2, 2, 3)
     assert v[0, 1].tolist() == residual[0, :, 1, 1].tolist() and v[1, 1].tolist() == residual[1, :, 1, 2].tolist()
-    assert torch.equal(gather_vectors(residual, pixel, torch.tensor([[0], [1]])), v)
-    r = torch.randn(2, 3, 2, 3, dtype=torch.float64, requires_grad=True)
-    twice = torch.tensor([3, 3, 7])  # a pixel gathered twice gets both gradients
-    assert torch.autograd.gradcheck(lambda x: gather_vectors(x, twice), (r,))
+    # scatter: a pixel listed twice gets both values, axis a of pixel 3 = (0,1,0) and of pixel 7 = (1,0,1)
+    out = scatter_vectors_(torch.zeros(2, 3, 2, 3), vector_index(torch.tensor([3, 3, 7]), 2, 3),
+                           lambda a: torch.tensor([1.0, 2.0, 5.0]) * (a + 1))
+    expected = torch.zeros(2, 3, 2, 3)
+    expected[0, :, 1, 0] = torch.tensor([3.0, 6.0, 9.0])
+    expected[1, :, 0, 1] = torch.tensor([5.0, 10.0, 15.0])
+    assert torch.equal(out, expected)
+    # the adjoint: <gather(r), g> = <r, scatter(g)> for any r, g
+    g = torch.Generator().manual_seed(0)
+    r, w = torch.randn(2, 3, 2, 3, generator=g, dtype=torch.float64), torch.randn(5, 3, generator=g, dtype=torch.float64)
+    index = vector_index(torch.tensor([3, 3, 7, 0, 11]), 2, 3)
+    back = scatter_vectors_(torch.zeros_like(r), index, lambda a: w[:, a])
+    assert (gather_vectors(r, index) * w).sum().item() == pytest.approx((r * back).sum().item(), rel=1e-12)
+
+
+def test_penalty_sum_gradient_reaches_the_field():
+    """The fused Eq. 5 sum: its value is the weighted sum of `contrastive_penalty`, its gradient passes gradcheck."""
+    g = torch.Generator().manual_seed(4)
+    residual = torch.randn(2, 3, 2, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    index = vector_index(torch.tensor([[3, 3, 7], [0, 11, 11]]), 2, 3)  # pixels gathered twice
+    m_bar = torch.tensor([[1.2], [0.6]], dtype=torch.float64)
+    is_fg = torch.tensor([[True], [False]])
+    weight = torch.tensor([[1.0, 1.0, 0.0], [1.0, 1.0, 1.0]], dtype=torch.float64)  # 0: a padding slot
+
+    def total(r):
+        return _PenaltySum.apply(r, index, gather_vectors(r, index), *_penalty_sides(m_bar, is_fg, 1e-3), weight, 3.0, 0.2)
+
+    plain = (weight * contrastive_penalty(gather_vectors(residual, index), m_bar, is_fg, 3.0, 0.2)).sum()
+    assert total(residual).item() == pytest.approx(plain.item(), rel=1e-12)
+    assert torch.autograd.gradcheck(total, (residual,))
 
 
 def test_relative_l1_values_and_eps():
@@ -254,11 +286,35 @@ def test_hand_computed_box():
     assert residual.grad[0, 0, 0, :2].abs().max() == 0  # fg vectors above |v_f| are not penalised
 
 
+def _at_the_hinge(residual, depth, boxes, result) -> torch.Tensor:
+    """Pixels [B,H,W] whose magnitude equals their set's refined magnitude: the kink of Eq. 5's hinge (gap = 0).
+
+    A set whose other vectors are all outliers of its best vector refines to that vector, so its gap is 0 up to
+    rounding; there the one-sided derivatives differ and each implementation takes one of them.
+    """
+    B, _, H, W = residual.shape
+    px = box_pixels(boxes, H, W)
+    blocks = set_blocks(otsu_foreground(depth.reshape(-1)[px.pixel], px), px)
+    refined = torch.cat([result.fg_motion, result.bg_motion]).norm(dim=1)
+    vectors = residual.detach().permute(0, 2, 3, 1).reshape(-1, 3)
+    kink = torch.zeros(B * H * W, dtype=torch.bool)
+    for s in range(len(blocks.count)):
+        rows = blocks.pixel.view(-1)[blocks.first[s] : blocks.first[s] + blocks.count[s]]
+        kink[rows] |= (vectors[rows].norm(dim=1) - refined[s]).abs() <= 1e-9 * refined[s]
+    return kink.view(B, H, W)
+
+
 def _assert_matches_reference(residual, depth, boxes, map_atol):
-    """Exhaustive csac_loss against the reference loop: loss and refined vectors to 1e-5, inlier map to map_atol."""
-    ours = csac_loss(residual, depth, boxes, num_hypotheses=None)
-    ref = csac_reference(residual, depth, boxes)
+    """Exhaustive csac_loss against the reference loop: loss, gradient (off the kink of the hinge) and refined
+    vectors to 1e-5, inlier map to map_atol."""
+    ours_field, ref_field = residual.detach().requires_grad_(), residual.detach().requires_grad_()
+    ours = csac_loss(ours_field, depth, boxes, num_hypotheses=None)
+    ref = csac_reference(ref_field, depth, boxes)
     assert abs(ours.loss.item() - ref["loss"].item()) < 1e-5
+    ours.loss.backward()
+    ref["loss"].backward()
+    smooth = ~_at_the_hinge(residual, depth, boxes, ours)[:, None].expand_as(residual)
+    assert torch.allclose(ours_field.grad[smooth], ref_field.grad[smooth], atol=1e-5)
     assert torch.allclose(ours.fg_motion, ref["fg_motion"], atol=1e-5)
     assert torch.allclose(ours.bg_motion, ref["bg_motion"], atol=1e-5)
     assert torch.allclose(ours.inlier_map, ref["inlier_map"], atol=map_atol)
