@@ -19,21 +19,30 @@ because this machine's speed drifts by +-30 % over minutes. Prints tables and wr
     python benchmarks/bench_csac.py --quick          # smoke run: small images, few repeats
     python benchmarks/bench_csac.py --device cuda    # also time the library on the GPU (loop stays on CPU)
 
-The allocator matters for the vectorised code, not for the loop: glibc's malloc hands the freed heap of one
-call back to the system, so the next call page-faults its ~50 MB of P-sized temporaries afresh (the loop's
-temporaries are small and reused). A long-running training process keeps its heap; to measure that case:
+The allocator matters for the vectorised code, not for the loop: glibc's malloc hands freed heap memory back to
+the system when more than its trim threshold (tens of MB) lies free at the top, and a call whose temporaries
+exceed it page-faults them afresh on the next call (the loop's temporaries are small and reused). The library
+keeps its footprint under that (one saved gradient factor, packed rows freed early), but the `[B,3,H,W]`
+gradient itself is large enough to be mapped anew each call. A long-running training process keeps its heap;
+to measure that case:
 
     MALLOC_TRIM_THRESHOLD_=1000000000 MALLOC_MMAP_THRESHOLD_=1000000000 python benchmarks/bench_csac.py
 
-Measured on this project's 2-core CPU, 1 thread, idle machine (2026-12-14), batch 4, 8 boxes per image;
-speed-up of the median round over the loop, default malloc / heap kept:
+The loop is bound by Python overhead and the library by memory traffic, and this machine's speed changes the
+two differently: the loop's time ranged 522-829 ms at 832x256 over one evening, so a speed-up is a property of
+the machine state as well as of the code (the code of 2026-12-14, b1f5071, measured right next to this one
+in the same state: num_queries=64 11.1x and 12.4x against 14.5x and 13.0x).
+
+Measured on this project's 2-core CPU, 1 thread, idle machine (2026-12-15), batch 4, 8 boxes per image;
+speed-up of the median round over the loop, range of three runs with the default malloc / one with the heap kept:
 
 | | 416x128 | 832x256 |
 |---|---|---|
-| exact (32 hypotheses) | 8.4x / 9.7x | 4.6x / 5.8x |
-| num_queries 32, 64, 128, 256 | 13.9-16.9x / 16.3-19.2x | 9.0-9.6x / 11.7-12.4x |
-| exact over the one-pass floor | 15.4 / 14.1 | 15.0 / 13.0 |
-| peak memory, exact / loop (MB) | 13.1 / 10.1 | 47.2 / 44.6 |
+| reference loop, CPU ms (min) | 195-311 / 339 | 522-817 / 829 |
+| exact (32 hypotheses) | 9.3-10.0x / 10.7x | 5.6-6.2x / 6.3x |
+| num_queries 32, 64, 128, 256 | 15.8-20.5x / 17.7-20.8x | 12.1-15.1x / 13.4-14.7x |
+| exact over the one-pass floor | 14.3-16.6 / 14.4 | 12.8-13.9 / 13.3 |
+| peak memory (MB), default malloc: exact vs loop | 10.3-11.3 vs 9.8-10.4 | 40.1-50.6 vs 44.3-46.2 |
 """
 
 from __future__ import annotations
@@ -264,6 +273,8 @@ def hypotheses_tradeoff(args) -> list[dict]:
     Per scene: the relative standard deviation of the loss over `args.seeds` generator seeds, and that of the
     refined fg vectors (mean over boxes of the spread of `fg_motion` over its norm); averaged over the scenes.
     `exhaustive_loss_gap`: mean |loss - exhaustive loss| / exhaustive loss (the bias of sampling).
+    Times (forward + backward on the first scene) are taken for every N in the same rounds, and
+    `time_vs_default` is the median over rounds of the ratio to the default `num_hypotheses` of that round.
     """
     h, w = args.sizes[0]
     scenes = [make_scene(args.batch, h, w, args.boxes, seed=10 + i) for i in range(args.scenes)]
@@ -278,10 +289,14 @@ def hypotheses_tradeoff(args) -> list[dict]:
             loss_spread.append(float(losses.std() / losses.mean()))
             motion_spread.append(float((motions.std(0).norm(dim=-1) / motions.mean(0).norm(dim=-1)).mean()))
             gap.append(float((losses - ex).abs().mean() / ex))
-        t = _time_round_robin({"call": lambda N=N: _call(*scenes[0], num_hypotheses=N)}, args.repeats, "cpu")
         rows.append({"num_hypotheses": N, "loss_rel_std": statistics.mean(loss_spread),
-                     "fg_motion_rel_std": statistics.mean(motion_spread),
-                     "exhaustive_loss_gap": statistics.mean(gap), "cpu_min_ms": t["call"]["cpu_min_ms"]})
+                     "fg_motion_rel_std": statistics.mean(motion_spread), "exhaustive_loss_gap": statistics.mean(gap)})
+    times = _time_round_robin({N: lambda N=N: _call(*scenes[0], num_hypotheses=N) for N in args.tradeoff},
+                              args.repeats, "cpu")
+    default = times.get(args.num_hypotheses)
+    for row in rows:
+        row["cpu_min_ms"] = times[row["num_hypotheses"]]["cpu_min_ms"]
+        row["time_vs_default"] = _paired_speedup(times[row["num_hypotheses"]], default)["median"] if default else None
     return rows
 
 
@@ -363,10 +378,12 @@ def main(argv: list[str] | None = None) -> dict:
         if "speedup_gpu_vs_loop_cpu_wall" in rec:
             print(f"  GPU vs CPU loop (wall): {rec['speedup_gpu_vs_loop_cpu_wall']}")
     result["num_hypotheses_tradeoff"] = hypotheses_tradeoff(args)
-    print("\nnum_hypotheses  loss rel std  fg motion rel std  gap to exhaustive  cpu ms (fwd+bwd)")
+    print(f"\nnum_hypotheses  loss rel std  fg motion rel std  gap to exhaustive  cpu ms (fwd+bwd)"
+          f"  time vs {args.num_hypotheses}")
     for r in result["num_hypotheses_tradeoff"]:
+        ratio = f"{r['time_vs_default']:.2f}" if r["time_vs_default"] else "-"
         print(f"  {r['num_hypotheses']:12d}  {r['loss_rel_std']:12.4f}  {r['fg_motion_rel_std']:17.4f}"
-              f"  {r['exhaustive_loss_gap']:17.4f}  {r['cpu_min_ms']:8.1f}")
+              f"  {r['exhaustive_loss_gap']:17.4f}  {r['cpu_min_ms']:16.1f}  {ratio:>10s}")
     result["num_queries_effect"] = num_queries_effect(args)
     print("\nnum_queries  other hypothesis (fg, bg)  exact score ratio fg (mean, min)  bg (mean, min)  loss rel diff")
     for r in result["num_queries_effect"]:

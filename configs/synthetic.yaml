@@ -1,6 +1,6 @@
 # CPU preset on the synthetic world: "lite" networks (1/4 of the channels), 208x64 snippets of 3 frames,
 # 250 + 100 + 50 steps of batch 4 (phases 1, 2, 3), one CPU thread. This is what `dacsac-lite demo` trains
-# (5 min 50 s to 7 min 44 s on an idle 2-core machine, data and pictures included).
+# (5 min 50 s to 7 min 44 s on an idle 2-core machine, data and pictures included; 6 min 33 s last).
 # The loss weights are the paper's (the phase table); only the schedule is short and the learning rate
 # higher (5e-4 instead of 1e-4; at 1e-3 the depth can saturate at max_depth in the first steps, when the
 # height prior L_h pulls the initial 0.2 m depth up to the scene's scale).

@@ -580,14 +580,15 @@ def csac_loss(
     Default `num_hypotheses = 32` (the paper does not give it): the knee of the trade-off between the loss's
     dependence on the draw and time. Measured by benchmarks/bench_csac.py on 5 scenes of 4 images x 8
     car-like boxes at 416x128, 40 seeds each (relative std of the loss, mean relative gap to the exhaustive
-    loss, CPU time of forward + backward relative to 32 hypotheses, 1 thread): 8: 8.7 %, 13.8 %, 0.59;
-    16: 6.3 %, 7.1 %, 0.73; 32: 3.0 %, 3.4 %, 1; 64: 2.0 %, 2.2 %, 1.51; 128: 1.3 %, 1.5 %, 2.36. From 16 to
-    32 the spread halves for 1.37x the time; from 32 to 64 it falls by only a third for 1.51x the time.
+    loss, CPU time of forward + backward relative to 32 hypotheses, median of paired rounds, 1 thread, range
+    of three runs): 8: 8.7 %, 13.8 %, 0.62-0.64; 16: 6.3 %, 7.1 %, 0.74-0.75; 32: 3.0 %, 3.4 %, 1; 64: 2.0 %,
+    2.2 %, 1.46-1.50; 128: 1.3 %, 1.5 %, 2.29-2.46. From 16 to 32 the spread halves for about 1.35x the time;
+    from 32 to 64 it falls by only a third for about 1.5x the time.
 
     `num_queries` is not recommended for training: on one such scene it changes the chosen hypothesis of
     52-86 % of the sets and the loss by 18-39 % (256 down to 32 queries), for about 2x speed on CPU.
-    `chunk_size` default 2^17: 19.7 ms at 416x128 against 20.5 (2^16) and 21.6 (2^18); 2^17 and 2^18 equal
-    at 832x256 (forward + backward, median of 8).
+    `chunk_size` default 2^17: 27.7 ms at 416x128 against 30.5 (2^16) and 28.8 (2^18); 127.8 ms at 832x256,
+    2^18 and 2^19 within 0.5 % of it (forward + backward, exact scores, median of 12, 1 thread).
     """
     _check_inputs(residual, depth, boxes)
     if num_hypotheses is not None and num_hypotheses < 1:
