@@ -22,9 +22,9 @@ because this machine's speed drifts by +-30 % over minutes. Prints tables and wr
 The allocator matters for the vectorised code, not for the loop: glibc's malloc hands freed heap memory back to
 the system when more than its trim threshold (tens of MB) lies free at the top, and a call whose temporaries
 exceed it page-faults them afresh on the next call (the loop's temporaries are small and reused). The library
-keeps its footprint under that (one saved gradient factor, packed rows freed early), but the `[B,3,H,W]`
-gradient itself is large enough to be mapped anew each call. A long-running training process keeps its heap;
-to measure that case:
+keeps most of its footprint under that (one saved gradient factor, packed rows freed early: 450-3,300 page
+faults per call at 832x256 instead of 9,400), but the `[B,3,H,W]` gradient itself is large enough to be mapped
+anew on most calls. A long-running training process keeps its heap; to measure that case:
 
     MALLOC_TRIM_THRESHOLD_=1000000000 MALLOC_MMAP_THRESHOLD_=1000000000 python benchmarks/bench_csac.py
 
