@@ -43,6 +43,7 @@ against run time, 8 to 128 hypotheses): see the docstring of `csac_loss`.
 
 On CUDA, `index_add_` sums with atomics, so two hypotheses whose scores tie to the last bit may be ordered
 differently from run to run; identical hypotheses give identical refinements, so the result does not change.
+The gradient's sums at pixels covered by two boxes (`scatter_add_`) may likewise differ in the last bit.
 """
 
 from __future__ import annotations
