@@ -394,10 +394,10 @@ def hypothesis_scores(
 ) -> torch.Tensor:
     """Eq. 3 and Algorithm 1, lines 10-11: the score `S_i` of every hypothesis of every set -> [S,M].
 
-    q [nb,BLOCK,3] query vectors in blocks of one set, present [nb,BLOCK], block_set [nb], hypotheses [S,M,3]
-    (both fastest stored axis by axis, as `gather_vectors` gives them). A chunk of blocks is scored as one
-    `[blocks, M, BLOCK]` tensor (alpha folded into the distance, see `scaled_inlier_score`), summed over BLOCK
-    (a batched mat-vec) and added to its sets.
+    q [nb,BLOCK,3] query vectors in blocks of one set, present [nb,BLOCK] (bool, or 0/1 in q's dtype), block_set
+    [nb], hypotheses [S,M,3] (both fastest stored axis by axis, as `gather_vectors` gives them). A chunk of
+    blocks is scored as one `[blocks, M, BLOCK]` tensor (alpha folded into the distance, see
+    `scaled_inlier_score`), summed over BLOCK (a batched mat-vec) and added to its sets.
     """
     S, M, _ = hypotheses.shape
     weight = present.to(q.dtype).unsqueeze(-1)  # [nb, BLOCK, 1]: 0 on padding
@@ -609,13 +609,12 @@ def csac_loss(
     with torch.no_grad():
         hypothesis_pixel, valid = draw_hypotheses(blocks, num_hypotheses, generator)
         hypotheses = gather_vectors(residual, vector_index(hypothesis_pixel, H, W))  # [S, M, 3]
-        query_blocks, query_vectors = blocks, q
+        query_vectors, query_present, query_set = q, present, blocks.set_of  # exact: every vector of the set
         if num_queries is not None:
             query_blocks = draw_queries(blocks, num_queries, generator)
             query_vectors = gather_vectors(residual, vector_index(query_blocks.pixel, H, W))
-        scores = hypothesis_scores(
-            query_vectors, query_blocks.present, query_blocks.set_of, hypotheses, alpha, beta, eps, chunk_size
-        )
+            query_present, query_set = query_blocks.present, query_blocks.set_of
+        scores = hypothesis_scores(query_vectors, query_present, query_set, hypotheses, alpha, beta, eps, chunk_size)
         best_column = scores.masked_fill(~valid, float("-inf")).argmax(1)
         best = hypotheses.gather(1, best_column.view(-1, 1, 1).expand(-1, 1, 3)).squeeze(1)
         best = best * (blocks.count > 0)[:, None]
