@@ -25,7 +25,8 @@ import torch
 
 from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.nets import PRESETS
-from dacsac_lite.pipeline import DacsacModel, objective
+from dacsac_lite.objective import objective
+from dacsac_lite.pipeline import DacsacModel
 from dacsac_lite.train.phases import get_phase
 
 RESULTS = Path(__file__).resolve().parent / "results" / "pipeline.json"

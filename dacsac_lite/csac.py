@@ -83,13 +83,21 @@ def scaled_inlier_score(ax: torch.Tensor, alpha: float = 30.0, beta: float = 0.2
     return torch.rsub(ax, alpha * beta).clamp_(-SIGMOID_LIMIT, SIGMOID_LIMIT).sigmoid_()
 
 
-def relative_l1(v_h: torch.Tensor, v_q: torch.Tensor, eps: float = EPS, scale: float = 1.0) -> torch.Tensor:
+def relative_l1(
+    v_h: torch.Tensor, v_q: torch.Tensor, eps: float = EPS, scale: float = 1.0, relative_floor: float = 0.0
+) -> torch.Tensor:
     """Eq. 3 distance `|(v_h - v_q) / v_h|_1` (times `scale`): vectors [...,3] (broadcast) -> [...].
 
     Summed over the 3 translation axes, each axis divided by `max(|v_h|, eps)` of that axis (as a product with
     `scale` times its reciprocal, computed once per hypothesis: `v_h` is the small side of the broadcast).
+    `relative_floor` > 0 (a departure, `loss.csac_relative_floor`): each axis is divided by at least
+    `relative_floor * |v_h|` (the vector's norm), so an axis on which the hypothesis hardly moves does not turn
+    millimetres of disagreement into outliers; 0 is the paper's Eq. 3.
     """
-    inverse_scale = v_h.abs().clamp_min(eps).reciprocal().mul_(scale)
+    denominator = v_h.abs()
+    if relative_floor > 0:
+        denominator = torch.maximum(denominator, relative_floor * magnitude(v_h)[..., None])
+    inverse_scale = denominator.clamp_min(eps).reciprocal().mul_(scale)
     x = (v_h[..., 0] - v_q[..., 0]).abs_().mul_(inverse_scale[..., 0])
     for a in (1, 2):
         x.addcmul_((v_h[..., a] - v_q[..., a]).abs_(), inverse_scale[..., a])  # in place: no temporary
@@ -391,6 +399,7 @@ def hypothesis_scores(
     beta: float,
     eps: float = EPS,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    relative_floor: float = 0.0,
 ) -> torch.Tensor:
     """Eq. 3 and Algorithm 1, lines 10-11: the score `S_i` of every hypothesis of every set -> [S,M].
 
@@ -405,20 +414,23 @@ def hypothesis_scores(
     scores = q.new_zeros(S, M)
     step = max(1, chunk_size // (M * BLOCK))
     for lo in range(0, len(block_set), step):
-        ax = relative_l1(per_block_hypotheses[lo : lo + step, :, None, :], q[lo : lo + step, None, :, :], eps, alpha)
+        h, v = per_block_hypotheses[lo : lo + step, :, None, :], q[lo : lo + step, None, :, :]
+        ax = relative_l1(h, v, eps, alpha, relative_floor)
         per_block = torch.bmm(scaled_inlier_score(ax, alpha, beta), weight[lo : lo + step]).squeeze(-1)  # sum over BLOCK
         scores.index_add_(0, block_set[lo : lo + step], per_block)
     return scores
 
 
 def block_scores(
-    q: torch.Tensor, present: torch.Tensor, hypothesis: torch.Tensor, alpha: float, beta: float, eps: float = EPS
+    q: torch.Tensor, present: torch.Tensor, hypothesis: torch.Tensor, alpha: float, beta: float, eps: float = EPS,
+    relative_floor: float = 0.0,
 ) -> torch.Tensor:
     """Eqs. 3-4: the inlier score of every vector of a block under one hypothesis per block -> [nb,BLOCK].
 
     q [nb,BLOCK,3], present [nb,BLOCK] (scores 0 on padding), hypothesis [nb,3].
     """
-    return scaled_inlier_score(relative_l1(hypothesis[:, None, :], q, eps, alpha), alpha, beta).mul_(present)
+    ax = relative_l1(hypothesis[:, None, :], q, eps, alpha, relative_floor)
+    return scaled_inlier_score(ax, alpha, beta).mul_(present)
 
 
 def refine(q: torch.Tensor, weight: torch.Tensor, block_set: torch.Tensor, best: torch.Tensor) -> torch.Tensor:
@@ -568,12 +580,13 @@ def csac_loss(
     num_queries: int | None = None,
     eps: float = EPS,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    relative_floor: float = 0.0,
 ) -> CSACResult:
     """Algorithm 1 on every box of the batch at once, and Eq. 5 summed over fg and bg, per box pixel (L_mr).
 
     residual [B,3,H,W] (object motion field), depth [B,1,H,W], boxes: list of B tensors [N,4] (x1, y1, x2, y2).
     `num_hypotheses`: random hypotheses per set (drawn with `generator`), `None` = every vector (exhaustive,
-    deterministic, ties to the lowest index). `num_queries`: score each hypothesis on that many random
+    deterministic, ties to the lowest index). `relative_floor`: see `relative_l1` (0 = the paper's Eq. 3). `num_queries`: score each hypothesis on that many random
     vectors of the set instead of all (an approximation of Eq. 3; refinement, inlier map and loss always use
     every vector); `None` = exact. The hypothesis search runs without gradient; `loss` is differentiable in
     `residual` (not in depth: Otsu's split is a hard decision).
@@ -614,14 +627,16 @@ def csac_loss(
             query_blocks = draw_queries(blocks, num_queries, generator)
             query_vectors = gather_vectors(residual, vector_index(query_blocks.pixel, H, W))
             query_present, query_set = query_blocks.present, query_blocks.set_of
-        scores = hypothesis_scores(query_vectors, query_present, query_set, hypotheses, alpha, beta, eps, chunk_size)
+        scores = hypothesis_scores(
+            query_vectors, query_present, query_set, hypotheses, alpha, beta, eps, chunk_size, relative_floor
+        )
         best_column = scores.masked_fill(~valid, float("-inf")).argmax(1)
         best = hypotheses.gather(1, best_column.view(-1, 1, 1).expand(-1, 1, 3)).squeeze(1)
         best = best * (blocks.count > 0)[:, None]
-        own = block_scores(q, present, best[blocks.set_of], alpha, beta, eps)  # [nb, BLOCK]
+        own = block_scores(q, present, best[blocks.set_of], alpha, beta, eps, relative_floor)  # [nb, BLOCK]
         refined = refine(q, own, blocks.set_of, best)
         # the inlier map scores every pixel under its box's fg hypothesis: fg blocks have it, bg blocks are scored
-        bg_score = block_scores(q[nfg:], present[nfg:], best[blocks.set_of[nfg:] - K], alpha, beta, eps)
+        bg_score = block_scores(q[nfg:], present[nfg:], best[blocks.set_of[nfg:] - K], alpha, beta, eps, relative_floor)
     sides = _penalty_sides(magnitude(refined)[blocks.set_of][:, None], (blocks.set_of < K)[:, None], eps)
     loss = _PenaltySum.apply(residual, index, q, *sides, present, alpha, beta) / max(P, 1)  # 0 if no box pixel
     inlier_map = residual.new_zeros(B * H * W)
@@ -645,6 +660,23 @@ def csac_loss(
     )
 
 
-def motion_segmentation(result: CSACResult, threshold: float = 0.5) -> torch.Tensor:
-    """§4.4: moving-object mask from the inlier scores of the best fg hypothesis -> bool [B,1,H,W]."""
-    return result.inlier_map > threshold
+def motion_segmentation(
+    result: CSACResult, threshold: float = 0.5, min_motion: float = 0.0, boxes: list[torch.Tensor] | None = None
+) -> torch.Tensor:
+    """§4.4: moving-object mask from the inlier scores of the best fg hypothesis -> bool [B,1,H,W].
+
+    `min_motion` > 0 (needs the `boxes` given to `csac_loss`): only pixels inside a box whose refined fg motion
+    has at least that magnitude count, so a box whose field shows no motion yields no moving pixel (with a zero
+    field every pixel is an inlier of the zero hypothesis).
+    """
+    seg = result.inlier_map > threshold
+    if min_motion <= 0:
+        return seg
+    if boxes is None:
+        raise ValueError("min_motion > 0 needs the boxes given to csac_loss")
+    B, _, H, W = seg.shape
+    px = box_pixels(boxes, H, W, seg.device)
+    moving = magnitude(result.fg_motion) >= min_motion  # [K], K in the order of box_pixels
+    allowed = torch.zeros(B * H * W, dtype=torch.bool, device=seg.device)
+    allowed[px.pixel[moving[px.box]]] = True
+    return seg & allowed.view(B, 1, H, W)

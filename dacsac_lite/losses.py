@@ -22,8 +22,11 @@ SSIM is kornia's (`kornia.metrics.ssim`, see `photometric_error`).
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
+from kornia.filters import gaussian_blur2d
 from kornia.metrics import ssim
 
 from dacsac_lite.csac import box_pixels, csac_loss
@@ -90,7 +93,7 @@ def mean_normalize(x: torch.Tensor) -> torch.Tensor:
 
 
 def photometric_error(
-    target: torch.Tensor, warped: torch.Tensor, gammas: tuple[float, float] = PAPER_GAMMAS
+    target: torch.Tensor, warped: torch.Tensor, gammas: tuple[float, float] = PAPER_GAMMAS, window: int = SSIM_WINDOW
 ) -> torch.Tensor:
     """Supplement Eq. of L_p, per pixel: `gamma1 |I - I_hat|_1 + gamma2 (1 - SSIM(I, I_hat))` -> [B,1,H,W].
 
@@ -99,14 +102,15 @@ def photometric_error(
     sigma 1.5 on the 3x3 taps (per-axis weights 0.31, 0.38, 0.31), close to SC-SfMLearner's 3x3 box
     (1/3 each), with reflection padding like theirs; C1 = 0.01^2, C2 = 0.03^2.
     Paper gammas (0.3, 1.5) by default; `SC_SFM_GAMMAS` = (0.15, 0.425) gives SC-SfMLearner's
-    `0.15 L1 + 0.85 (1 - SSIM) / 2`.
+    `0.15 L1 + 0.85 (1 - SSIM) / 2`. `window`: SSIM's (odd) window size; `gammas[1] = 0` skips SSIM.
     """
     _check("target", target, 3)
     _check("warped", warped, 3, like=target)
     gamma1, gamma2 = gammas
-    l1 = (target - warped).abs().mean(dim=1, keepdim=True)
-    dssim = (1.0 - ssim(target, warped, SSIM_WINDOW)).mean(dim=1, keepdim=True)
-    return gamma1 * l1 + gamma2 * dssim
+    error = gamma1 * (target - warped).abs().mean(dim=1, keepdim=True)
+    if gamma2 > 0:
+        error = error + gamma2 * (1.0 - ssim(target, warped, window)).mean(dim=1, keepdim=True)
+    return error
 
 
 def geometric_inconsistency(computed_depth: torch.Tensor, projected_depth: torch.Tensor) -> torch.Tensor:
@@ -151,6 +155,7 @@ def photometric_loss(
     inconsistency: torch.Tensor | None = None,
     threshold: float | None = INCONSISTENCY_THRESHOLD,
     gammas: tuple[float, float] = PAPER_GAMMAS,
+    window: int = SSIM_WINDOW,
 ) -> torch.Tensor:
     """L_p (supplement Eq. of L_p): mean of `photometric_error` over the valid, geometrically consistent pixels.
 
@@ -161,7 +166,7 @@ def photometric_loss(
     decides which pixels count, it is not itself minimised (L_g does that).
     -> scalar.
     """
-    error = photometric_error(target, warped, gammas)
+    error = photometric_error(target, warped, gammas, window)
     if mask is None:
         mask = torch.ones_like(error, dtype=torch.bool)
     if inconsistency is not None:
@@ -275,6 +280,29 @@ def motion_smoothness_loss(residual: torch.Tensor, depth: torch.Tensor, tau: flo
     loss_x = (gradient_x(residual) * wx).square().sum(dim=1).mean()
     loss_y = (gradient_y(residual) * wy).square().sum(dim=1).mean()
     return loss_x + loss_y
+
+
+def blur(image: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Gaussian blur of [B,C,H,W] with standard deviation `sigma` pixels (kernel +-3 sigma, reflected borders)."""
+    size = 2 * math.ceil(3 * sigma) + 1
+    return gaussian_blur2d(image, (size, size), (sigma, sigma), border_type="reflect")
+
+
+def sample_at(image: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples of image [B,C,H,W] at pixel positions [B,2,H',W'] (u, v) -> [B,C,H',W'], 0 outside."""
+    grid = pixels_to_grid(pixels, *image.shape[-2:])
+    return F.grid_sample(image, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+
+
+def normalize_motion(residual: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    """Li et al. 2020's `normalize_motion_map`: residual [B,3,H,W] / RMS of the total translation field -> [B,3,H,W].
+
+    translation [B,3,H,W] (or [B,3,1,1]): the total translation `t + t_res` of each pixel; its root mean square
+    over pixels (`sqrt(3 mean t^2)`, the mean Euclidean norm's scale) is detached here, so the normaliser is a
+    unit, not something the loss can grow to shrink the penalty.
+    """
+    rms = (3.0 * translation.detach().square().mean(dim=(1, 2, 3), keepdim=True)).sqrt()
+    return residual / (rms + EPS)
 
 
 def motion_sparsity_loss(residual: torch.Tensor) -> torch.Tensor:

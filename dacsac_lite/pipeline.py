@@ -34,25 +34,9 @@ import torch
 import torch.nn as nn
 
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
-from dacsac_lite.losses import (
-    INCONSISTENCY_THRESHOLD,
-    PAPER_GAMMAS,
-    TAU,
-    auto_mask,
-    geometric_inconsistency,
-    geometric_loss,
-    height_prior_loss,
-    inconsistency_mask,
-    motion_consistency_loss,
-    motion_regularization_loss,
-    motion_smoothness_loss,
-    motion_sparsity_loss,
-    photometric_loss,
-    smoothness_loss,
-)
+from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
 from dacsac_lite.nets import DepthNet, MotionNet
 
-LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
 OVERRIDE_KEYS = ("depth", "pose", "residual")
 DEFAULT_HEIGHT_PRIOR = 1.5  # metres: a typical car height, Struct2Depth's object class
 DEFAULT_SPLAT_UPSCALE = 2  # stage-1 forward warp: 2x2 samples per pixel close magnification holes
@@ -81,6 +65,18 @@ def gt_residual_overrides(gt_residual: torch.Tensor) -> dict[Pair, torch.Tensor]
     if not isinstance(gt_residual, torch.Tensor) or gt_residual.dim() != 5 or gt_residual.shape[2] != 3:
         raise ValueError(f"gt_residual must be [B,S-1,3,H,W], got {getattr(gt_residual, 'shape', type(gt_residual))}")
     return {(s + 1, s): gt_residual[:, s] for s in range(gt_residual.shape[1])}
+
+
+def oracle_overrides(batch: Mapping, keys: Sequence[str]) -> dict[str, torch.Tensor]:
+    """Ground truth of the batch as overrides: "depth" from `gt_depth`, "pose" from `gt_pose` (the oracle ladder)."""
+    sources = {"depth": "gt_depth", "pose": "gt_pose"}
+    unknown = set(keys) - set(sources)
+    if unknown:
+        raise ValueError(f"unknown oracle keys {sorted(unknown)}; known: {sorted(sources)}")
+    missing = [sources[k] for k in keys if sources[k] not in batch]
+    if missing:
+        raise KeyError(f"the oracle needs {missing} in the batch (data with ground truth, e.g. the synthetic world)")
+    return {k: batch[sources[k]] for k in keys}
 
 
 @dataclass
@@ -340,113 +336,3 @@ class DacsacModel(nn.Module):
             return I2.new_zeros(I2.shape[0], 3, H, W), []
         residual = self.motion_net.residual(ego_image, ego_depth, I2, D2)
         return residual, _split_maps(self.motion_net.attention_maps("res"), len(pairs))
-
-
-# ----------------------------------------------------------------------------------------------
-# Objective (Eq. 6)
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class LossOptions:
-    """Choices inside the losses of `objective` (defaults: the paper's values where it gives them).
-
-    gammas: L_p's (gamma1, gamma2). inconsistency_threshold: None = weight L_p by `1 - D_diff`
-    (SC-SfMLearner / Insta-DM code), a float = mask out pixels with D_diff >= it. mask_disoccluded: drop
-    the pixels the stage-1 forward warp did not reach from L_p and L_g (Insta-DM's mask). auto_mask:
-    Monodepth2's auto-mask in L_p. tau: Eq. 7. csac: keyword options of `csac_loss` (L_mr).
-    """
-
-    gammas: tuple[float, float] = PAPER_GAMMAS
-    inconsistency_threshold: float | None = None
-    mask_disoccluded: bool = True
-    auto_mask: bool = False
-    tau: float = TAU
-    csac: Mapping = field(default_factory=dict)
-
-
-def _check_weights(weights: Mapping[str, float]) -> dict[str, float]:
-    unknown = set(weights) - set(LOSS_KEYS)
-    if unknown:
-        raise ValueError(f"unknown loss weight keys {sorted(unknown)}; keys are {LOSS_KEYS}")
-    for k, w in weights.items():
-        if not (isinstance(w, (int, float)) and w >= 0 and w == w and w != float("inf")):
-            raise ValueError(f"loss weight {k!r} must be a finite number >= 0, got {w!r}")
-    return {k: float(w) for k, w in weights.items() if w > 0}
-
-
-def _stack(outputs: PipelineOutput, name: str) -> torch.Tensor:
-    """A field of every pair, concatenated along the batch -> [P*B,...]."""
-    return torch.cat([getattr(p, name) for p in outputs.pairs])
-
-
-def _frame_boxes(batch: Mapping, frames: list[int]) -> list[torch.Tensor]:
-    """batch['boxes'] (B lists of S tensors [N,4]) for the given frames, frame-major -> list of len(frames)*B."""
-    if "boxes" not in batch:
-        raise KeyError("the batch has no 'boxes' (needed by L_h and L_mr)")
-    boxes = batch["boxes"]
-    return [boxes[b][s] for s in frames for b in range(len(boxes))]
-
-
-def objective(
-    outputs: PipelineOutput, batch: Mapping, weights: Mapping[str, float], options: LossOptions = LossOptions()
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Eq. 6: `sum_k lambda_k L_k` over the keys p, g, s, h, mr, ms, mp, mc -> (total, {key: lambda_k L_k}).
-
-    Terms with weight 0 or absent are not computed (phase 1 computes no motion term). Pair terms are taken
-    over all pairs at once: ms and mp are then the mean over pairs, the masked means p, g and mc average
-    over the counted pixels of all pairs, mr is normalised by the box pixels of all pairs (CSAC); frame terms
-    s and h cover all S frames (h: mean over all their boxes). Averaging, not summing, over pairs only
-    rescales the weights (SC-SfMLearner sums its two directions). L_mc pairs each pair with its reverse
-    (both must be computed). L_mr and L_ms use frame 2's depth D2, L_mr frame 2's boxes.
-    """
-    weights = _check_weights(weights)
-    if not weights:
-        raise ValueError("no loss has a positive weight")
-    S = outputs.images.shape[1]
-    sources, targets = [p.source for p in outputs.pairs], [p.target for p in outputs.pairs]
-    I2, D2 = _frames(outputs.images, targets), _frames(outputs.depths, targets)
-    valid = _stack(outputs, "valid")
-    if options.mask_disoccluded:
-        valid = valid & _stack(outputs, "ego_valid")
-    computed, projected = _stack(outputs, "computed_depth"), _stack(outputs, "projected_depth")
-    residual = _stack(outputs, "residual")
-
-    def photometric() -> torch.Tensor:
-        warped, mask = _stack(outputs, "warped_image"), valid
-        if options.auto_mask:
-            mask = mask & auto_mask(I2, _frames(outputs.images, sources), warped, options.gammas)
-        inconsistency = _stack(outputs, "inconsistency")
-        return photometric_loss(I2, warped, mask, inconsistency, options.inconsistency_threshold, options.gammas)
-
-    def height() -> torch.Tensor:
-        frames = outputs.depths.transpose(0, 1).flatten(0, 1)  # frame-major [S*B,1,H,W]
-        boxes = _frame_boxes(batch, list(range(S)))
-        return height_prior_loss(frames, boxes, outputs.K.repeat(S, 1, 1), outputs.height_prior)
-
-    def consistency() -> torch.Tensor:
-        reverse = [outputs.pair(p.target, p.source) for p in outputs.pairs]
-        mask = _stack(outputs, "valid") & _stack(outputs, "consistent")
-        return motion_consistency_loss(
-            _stack(outputs, "T_2_to_1"),
-            residual,
-            _stack(outputs, "T_1_to_2"),
-            torch.cat([r.residual for r in reverse]),
-            _stack(outputs, "pixels"),
-            mask,
-        )
-
-    terms_fn = {
-        "p": photometric,
-        "g": lambda: geometric_loss(computed, projected, valid),
-        "s": lambda: smoothness_loss(1.0 / outputs.depths.flatten(0, 1), outputs.images.flatten(0, 1)),
-        "h": height,
-        "mr": lambda: motion_regularization_loss(
-            residual, D2, _frame_boxes(batch, targets), **options.csac
-        ),
-        "ms": lambda: motion_smoothness_loss(residual, D2, options.tau),
-        "mp": lambda: motion_sparsity_loss(residual),
-        "mc": consistency,
-    }
-    terms = {k: weights[k] * terms_fn[k]() for k in LOSS_KEYS if k in weights}
-    return sum(terms.values()), terms

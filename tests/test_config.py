@@ -54,6 +54,13 @@ def test_overrides_parse_yaml_and_floats_written_as_1e_4(tmp_path):
         (["loss.weights.phase4.p=1"], "unknown phases"),
         (["model.dam_position=first"], "dam_position"),
         (["lr=1"], "section.key=value"),
+        (["loss.ssim_window=4"], "odd int"),
+        (["loss.photometric_blur=[0]"], "positive standard deviations"),
+        (["loss.motion_normalization=depth"], "motion_normalization"),
+        (["loss.gammas=[1]"], "two finite numbers"),
+        (["loss.csac_hypotheses=0"], "csac_hypotheses"),
+        (["model.splat_upscale=0"], "splat_upscale"),
+        (["train.oracle=[flow]"], "train.oracle"),
     ],
 )
 def test_bad_settings_raise(override, message):
@@ -77,3 +84,21 @@ def test_fingerprints_separate_architecture_from_runtime():
     from dacsac_lite.train.config import to_dict
 
     assert config_differences(to_dict(base), lr) == ["train.lr: 0.0001 -> 0.0003"]
+
+
+def test_every_loss_and_model_option_is_reachable_and_fingerprinted():
+    base = load_config(None)
+    changed = load_config(None, [
+        "loss.gammas=[1, 0]", "loss.photometric_blur=[2, 4]", "loss.motion_normalization=translation",
+        "loss.csac_relative_floor=0.1", "loss.csac_hypotheses=null", "loss.auto_mask=true", "loss.tau=0.5",
+        "model.splat_upscale=1", "model.height_prior=1.6", "train.oracle=[depth, pose]",
+    ])
+    assert changed.loss.gammas == [1.0, 0.0] and changed.loss.photometric_blur == [2.0, 4.0]
+    assert changed.loss.csac_hypotheses is None and changed.model.splat_upscale == 1
+    assert changed.train.oracle == ["depth", "pose"]
+    assert run_fingerprint(base) != run_fingerprint(changed)
+    assert model_fingerprint(base) == model_fingerprint(changed)  # none of them changes the weights a model has
+    from dacsac_lite.train.trainer import build_model
+
+    model = build_model(changed)
+    assert model.splat_upscale == 1 and float(model.height_prior) == pytest.approx(1.6)

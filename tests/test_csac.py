@@ -476,3 +476,27 @@ def test_cuda_matches_cpu():
     assert abs(cpu.loss.item() - gpu.loss.item()) < 1e-5
     assert torch.allclose(cpu.inlier_map, gpu.inlier_map.cpu(), atol=1e-5)
     assert torch.allclose(cpu.fg_motion, gpu.fg_motion.cpu(), atol=1e-5)
+
+
+def test_relative_floor_by_hand():
+    h, q = torch.tensor([0.002, 0.0, 1.0]), torch.tensor([0.012, 0.01, 1.05])
+    # paper: |0.01| / 0.002 + |0.01| / EPS + 0.05 / 1 = 5 + 10 + 0.05
+    assert float(relative_l1(h, q)) == pytest.approx(15.05, rel=1e-5)
+    # floor 0.1 |h| = 0.1000020: the small axes are divided by it
+    floor = 0.1 * float(h.norm())
+    assert float(relative_l1(h, q, relative_floor=0.1)) == pytest.approx(0.02 / floor + 0.05, rel=1e-5)
+
+
+def test_min_motion_segmentation_zero_field_yields_nothing():
+    residual, depth = torch.zeros(1, 3, 8, 10), torch.ones(1, 1, 8, 10)
+    depth[..., 2:6, 2:6] = 0.5
+    boxes = [torch.tensor([[1.0, 1.0, 7.0, 7.0], [7.0, 0.0, 10.0, 8.0]])]
+    result = csac_loss(residual, depth, boxes, num_hypotheses=None)
+    assert motion_segmentation(result).sum() == 36 + 24  # the zero hypothesis: every box pixel is an inlier
+    assert motion_segmentation(result, min_motion=0.1, boxes=boxes).sum() == 0
+    residual[0, 2, 2:6, 2:6] = 1.0  # the near square of box 0 moves 1 along z
+    result = csac_loss(residual, depth, boxes, num_hypotheses=None)
+    seg = motion_segmentation(result, min_motion=0.1, boxes=boxes)
+    assert seg[0, 0, 2:6, 2:6].all() and seg.sum() == 16  # box 1 (no motion) adds nothing
+    with pytest.raises(ValueError, match="needs the boxes"):
+        motion_segmentation(result, min_motion=0.1)

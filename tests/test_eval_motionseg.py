@@ -86,3 +86,48 @@ def test_read_vis_stack_and_png(tmp_path):
     np.testing.assert_array_equal(ms.read_instance_masks(tmp_path / "big.png"), big)
     with pytest.raises(FileNotFoundError, match="nope.png"):
         ms.read_instance_masks(tmp_path / "nope.png")
+
+
+def test_box_union_and_box_iou_by_hand():
+    union = ms.box_union(np.array([[1, 0, 3, 2], [2, 1, 4, 3], [9, 9, 12, 12]]), 3, 5)  # the last box is outside
+    want = np.zeros((3, 5), bool)
+    want[0:2, 1:3] = want[1:3, 2:4] = True
+    np.testing.assert_array_equal(union, want)
+    # [0,0,2,2] and [1,1,3,3]: intersection 1, union 4 + 4 - 1
+    np.testing.assert_allclose(ms.box_iou(np.array([[0, 0, 2, 2]]), np.array([[1, 1, 3, 3], [5, 5, 6, 6]])), [[1 / 7, 0]])
+
+
+def test_moving_object_ious_count_moving_objects_that_have_a_box():
+    ids = _two_objects()
+    moving = ids == 2  # object 1 is parked
+    pred = np.zeros_like(moving)
+    pred[2:4, 6:9] = True  # 6 of object 2's 9 pixels
+    boxes = np.array([[6, 2, 9, 5], [1, 1, 4, 3]], dtype=np.float32)
+    np.testing.assert_allclose(ms.moving_object_ious(pred, ids, moving, boxes), [6 / 9])
+    # a box that matches object 2 with IoU < MATCH_IOU is not a detection of it: nothing is counted
+    np.testing.assert_array_equal(ms.moving_object_ious(pred, ids, moving, np.array([[0, 0, 10, 6]])), [])
+    # the box alone: every pixel of the box [5, 1, 9, 5] (16 pixels, IoU with the tight box 9/16 >= 0.5)
+    box = np.array([[5, 1, 9, 5]], dtype=np.float32)
+    np.testing.assert_allclose(ms.moving_object_ious(ms.box_union(box, 6, 10), ids, moving, box), [9 / 16])
+
+
+def test_motion_errors_zero_field_true_field_and_hand_values():
+    gt = np.zeros((3, 2, 2))
+    gt[2] = [[1.0, 2.0], [0.0, 0.0]]  # moving pixels (0, 0) and (0, 1), along z
+    mask = np.array([[True, True], [False, False]])
+    zero = ms.MotionErrors()
+    zero.add(np.zeros_like(gt), gt, mask)
+    assert zero.summary()["epe_ratio"] == 1.0 and zero.summary()["epe"] == 1.5
+    true = ms.MotionErrors()
+    true.add(gt, gt, mask)
+    assert true.summary()["epe"] == 0.0 and true.summary()["cosine"] == pytest.approx(1.0)
+    pred = gt.copy()
+    pred[0, 0, 0] = 1.0  # pixel (0,0): (1, 0, 1), error 1, cosine 1/sqrt(2)
+    hand = ms.MotionErrors()
+    hand.add(pred, gt, mask)
+    s = hand.summary()
+    assert s["epe"] == pytest.approx(0.5) and s["epe_ratio"] == pytest.approx(1 / 3)
+    assert s["cosine"] == pytest.approx((1 / np.sqrt(2) + 1) / 2) and s["pixels"] == 2
+    assert np.isnan(ms.MotionErrors().summary()["epe_ratio"])
+    with pytest.raises(ValueError, match="NaN"):
+        hand.add(np.full_like(gt, np.nan), gt, mask)

@@ -10,6 +10,7 @@ from dacsac_lite.losses import (
     PAPER_GAMMAS,
     SC_SFM_GAMMAS,
     auto_mask,
+    blur,
     geometric_inconsistency,
     geometric_loss,
     height_prior_loss,
@@ -19,8 +20,10 @@ from dacsac_lite.losses import (
     motion_regularization_loss,
     motion_smoothness_loss,
     motion_sparsity_loss,
+    normalize_motion,
     photometric_error,
     photometric_loss,
+    sample_at,
     smoothness_loss,
 )
 
@@ -326,3 +329,30 @@ def test_bad_input_raises_clear_errors():
     with pytest.raises(ValueError, match="T_1_to_2"):
         pixels = x["depth"].expand(-1, 2, -1, -1)
         motion_consistency_loss(torch.eye(4).expand(2, 4, 4), x["residual"], torch.eye(4), x["residual2"], pixels)
+
+
+def test_photometric_error_l1_only_and_window():
+    a, b = _const(0.2), _const(0.5)
+    assert torch.allclose(photometric_error(a, b, (2.0, 0.0)), torch.full((1, 1, 6, 8), 0.6, dtype=torch.float64))
+    # flat images: SSIM does not depend on the window
+    for window in (3, 5, 7):
+        want = 0.3 * 0.3 + 1.5 * _dssim_const(0.2, 0.5)
+        assert torch.allclose(photometric_error(a, b, PAPER_GAMMAS, window), torch.full((1, 1, 6, 8), want, dtype=torch.float64))
+
+
+def test_blur_keeps_flat_images_and_sample_at_is_bilinear():
+    flat = _const(0.4)
+    assert torch.allclose(blur(flat, 2.0), flat)
+    ramp = torch.arange(8, dtype=torch.float64).expand(1, 1, 3, 8)  # value = column
+    assert torch.allclose(blur(ramp, 1.0)[..., 3:5], ramp[..., 3:5], atol=1e-6)  # a linear ramp away from the borders
+    pixels = torch.tensor([[[[2.25, 6.5]], [[1.0, 2.0]]]], dtype=torch.float64)  # [1,2,1,2]: (u, v) = (2.25, 1), (6.5, 2)
+    assert torch.allclose(sample_at(ramp, pixels), torch.tensor([[[[2.25, 6.5]]]], dtype=torch.float64))
+
+
+def test_normalize_motion_divides_by_the_rms_of_the_total_translation():
+    residual = torch.zeros(1, 3, 2, 2)
+    residual[0, 2, 0, 0] = 4.0
+    total = torch.zeros(1, 3, 2, 2)
+    total[0, 2] = 2.0  # every pixel moves 2 along z: RMS norm sqrt(3 * mean t^2) = sqrt(3 * 4 / 3) = 2
+    assert torch.allclose(normalize_motion(residual, total), residual / 2.0, atol=1e-6)
+    assert normalize_motion(residual, total.requires_grad_()).grad_fn is None  # the normaliser is detached

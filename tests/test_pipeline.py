@@ -6,15 +6,8 @@ import torch
 from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.geometry import backproject, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import geometric_loss, motion_consistency_loss, photometric_loss
-from dacsac_lite.pipeline import (
-    LOSS_KEYS,
-    DacsacModel,
-    LossOptions,
-    default_pairs,
-    gt_residual_overrides,
-    inverse_consistent_poses,
-    objective,
-)
+from dacsac_lite.objective import LOSS_KEYS, LossOptions, objective
+from dacsac_lite.pipeline import DacsacModel, default_pairs, gt_residual_overrides, inverse_consistent_poses
 from dacsac_lite.train.phases import LOSS_KEYS as PHASE_LOSS_KEYS
 from dacsac_lite.train.phases import get_phase
 
@@ -149,14 +142,14 @@ def test_gradients_reach_depth_ego_and_residual_branches(model):
 def test_objective_skips_zero_and_absent_weights(model, monkeypatch):
     batch = _random_batch(B=1)
     out = model(batch, residual_enabled=False)
-    import dacsac_lite.pipeline as pipeline
+    import dacsac_lite.objective as objective_module
 
     def not_computed(*args, **kwargs):
         raise AssertionError("a term of weight 0 was computed")
 
     motion_terms = ("motion_regularization_loss", "motion_smoothness_loss")
     for fn in motion_terms + ("motion_sparsity_loss", "motion_consistency_loss"):
-        monkeypatch.setattr(pipeline, fn, not_computed)
+        monkeypatch.setattr(objective_module, fn, not_computed)
     total, terms = objective(out, batch, {**get_phase(1).weights, "mr": 0.0})
     assert set(terms) == {"p", "g", "s", "h"}
     assert torch.allclose(total, sum(terms.values()))
@@ -170,8 +163,8 @@ def test_weighted_terms_scale_with_weights(model):
     batch = _random_batch(B=1)
     with torch.no_grad():
         out = model(batch)
-        _, one = objective(out, batch, ALL_WEIGHTS, LossOptions(csac={"num_hypotheses": None}))
-        _, two = objective(out, batch, {k: 2.0 for k in LOSS_KEYS}, LossOptions(csac={"num_hypotheses": None}))
+        _, one = objective(out, batch, ALL_WEIGHTS, LossOptions(csac_hypotheses=None))
+        _, two = objective(out, batch, {k: 2.0 for k in LOSS_KEYS}, LossOptions(csac_hypotheses=None))
     for k in LOSS_KEYS:
         assert torch.isfinite(one[k]) and torch.allclose(two[k], 2 * one[k]), k
 

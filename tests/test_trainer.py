@@ -83,8 +83,8 @@ def test_non_finite_loss_skips_the_step(data_root, tmp_path, monkeypatch):
     tr = Trainer(tiny(data_root, tmp_path, "train.phases=[1]", "train.epochs=[1, 0, 0]"))
     real = trainer_module.objective
 
-    def broken(outputs, batch, weights):
-        total, terms = real(outputs, batch, weights)
+    def broken(outputs, batch, weights, options=None):
+        total, terms = real(outputs, batch, weights, options)
         return total * float("nan"), terms
 
     monkeypatch.setattr(trainer_module, "objective", broken)

@@ -19,7 +19,7 @@ class TruthModel(torch.nn.Module):
         super().__init__()
         self.model = DacsacModel(preset="lite")
 
-    def forward(self, batch, residual_enabled=True):
+    def forward(self, batch, residual_enabled=True, overrides=None):
         overrides = {"depth": batch["gt_depth"], "pose": batch["gt_pose"]}
         if residual_enabled:
             overrides["residual"] = gt_residual_overrides(batch["gt_residual"])

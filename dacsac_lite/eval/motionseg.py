@@ -9,6 +9,18 @@ its ground-truth mask), the prediction is restricted to the box and compared wit
 and the mean IoU is the mean of IoU_k over all objects of the data set. Boxes follow DESIGN §2: `(x1, y1, x2, y2)`
 in pixels, pixel (u, v) inside when `x1 <= u < x2` and `y1 <= v < y2`.
 
+Moving objects (`moving_object_ious`, the synthetic world's and the ladder's motion metric): only ground-truth
+objects that move and that have a given box count; the box given for object k is the one that overlaps its
+tight box most (the detector's box, e.g. with the paper's random margin) if their IoU is at least `MATCH_IOU`, and the prediction is
+restricted to it as above. A segmentation from CSAC (`csac.motion_segmentation(..., min_motion=MIN_MOTION)`) yields no
+moving pixel in a box whose refined foreground motion is below `MIN_MOTION`, so a field that shows no motion
+scores 0, not the share of the box its inliers happen to cover. Its baselines: "box alone" (every pixel of
+every box, `box_union`) and "Otsu foreground" (the near side of each box's depth split, `CSACResult.fg_mask`).
+
+Residual motion error (`MotionErrors`): on the moving pixels, the end-point error `|t_res - t_gt|` (metres,
+the prediction median-scaled with its depth), the same error of a zero field `|t_gt|`, their ratio, and the
+cosine between the two vectors; sums over all pixels of the data set (pixel-weighted means).
+
 Masks on disk (`read_instance_masks`):
 - PNG of instance ids (uint8 / uint16, 0 = background, e.g. KITTI's `obj_map`), or a binary PNG of predicted
   object pixels (any value > 0);
@@ -23,6 +35,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+MIN_MOTION = 0.1  # metres per frame (median-scaled): a box whose refined fg motion is smaller shows no motion
+MATCH_IOU = 0.5  # a given box belongs to an object when its IoU with the object's tight box is at least this
 
 
 def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
@@ -86,6 +101,81 @@ def mean_iou(preds: list[np.ndarray], instances: list[np.ndarray], boxes: list[n
     if ious.size == 0:
         raise ValueError("no ground-truth objects to evaluate")
     return float(ious.mean())
+
+
+def box_union(boxes: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Bool [H,W] of the pixels inside any of the boxes [N,4] (the "box alone" baseline); boxes outside the image add nothing."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    u, v = np.arange(width)[None, None, :], np.arange(height)[None, :, None]
+    x1, y1, x2, y2 = (boxes[:, i, None, None] for i in range(4))
+    return ((u >= x1) & (u < x2) & (v >= y1) & (v < y2)).any(axis=0)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of every box of a [N,4] with every box of b [M,4] (continuous areas, half-open pixels) -> [N,M]."""
+    a, b = np.asarray(a, np.float64).reshape(-1, 1, 4), np.asarray(b, np.float64).reshape(1, -1, 4)
+    w = (np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0])).clip(min=0)
+    h = (np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1])).clip(min=0)
+    inter = w * h
+    area_a, area_b = (a[..., 2] - a[..., 0]) * (a[..., 3] - a[..., 1]), (b[..., 2] - b[..., 0]) * (b[..., 3] - b[..., 1])
+    return inter / np.maximum(area_a + area_b - inter, 1e-12)
+
+
+def moving_object_ious(pred: np.ndarray, instance: np.ndarray, moving: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """IoU_k of every moving object that has a box (module docstring): pred, moving bool [H,W], instance ids [H,W], boxes [N,4].
+
+    Object k is moving when any of its pixels is in `moving`; its box is the given box of largest IoU with its
+    tight box when that IoU is at least `MATCH_IOU` (a detection of it, as detection benchmarks match boxes);
+    an object without one (too small or too hidden to have a box of its own) is not counted.
+    """
+    pred, moving, instance = np.asarray(pred, bool), np.asarray(moving, bool), np.asarray(instance)
+    if not pred.shape == moving.shape == instance.shape:
+        raise ValueError(f"pred {pred.shape}, instance {instance.shape} and moving {moving.shape} differ in shape")
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    ids, tight = instance_boxes(instance)
+    keep = np.isin(ids, np.unique(instance[moving & (instance > 0)]))
+    ids, tight = ids[keep], tight[keep]
+    if len(ids) == 0 or len(boxes) == 0:
+        return np.zeros(0)
+    overlap = box_iou(tight, boxes)
+    H, W = pred.shape
+    ious = []
+    for k, row in zip(ids, overlap):
+        if row.max() >= MATCH_IOU:
+            inside = box_union(boxes[row.argmax()], H, W)
+            ious.append(mask_iou(pred & inside, instance == k))
+    return np.array(ious)
+
+
+class MotionErrors:
+    """Residual motion error on moving pixels, summed over a data set (module docstring): `add`, then `summary`."""
+
+    def __init__(self) -> None:
+        self.error = self.zero = self.cosine = 0.0
+        self.pixels = 0
+
+    def add(self, pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> None:
+        """pred, gt [3,H,W] (pred already in the units of gt), mask bool [H,W] (the moving pixels)."""
+        pred, gt, mask = np.asarray(pred, np.float64), np.asarray(gt, np.float64), np.asarray(mask, bool)
+        if pred.shape != gt.shape or pred.ndim != 3 or pred.shape[0] != 3 or gt.shape[1:] != mask.shape:
+            raise ValueError(f"need pred, gt [3,H,W] and mask [H,W], got {pred.shape}, {gt.shape}, {mask.shape}")
+        p, g = pred[:, mask], gt[:, mask]
+        if not (np.isfinite(p).all() and np.isfinite(g).all()):
+            raise ValueError("pred or gt motion contains NaN or inf")
+        norm_p, norm_g = np.linalg.norm(p, axis=0), np.linalg.norm(g, axis=0)
+        self.error += float(np.linalg.norm(p - g, axis=0).sum())
+        self.zero += float(norm_g.sum())
+        self.cosine += float(((p * g).sum(0) / np.maximum(norm_p * norm_g, 1e-12)).sum())
+        self.pixels += int(mask.sum())
+
+    def summary(self) -> dict[str, float]:
+        """`epe` and `epe_zero` (mean metres), `epe_ratio` (epe / epe_zero), `cosine` (mean), `pixels`; NaN without pixels."""
+        if self.pixels == 0:
+            nan = float("nan")
+            return {"epe": nan, "epe_zero": nan, "epe_ratio": nan, "cosine": nan, "pixels": 0}
+        n = self.pixels
+        return {"epe": self.error / n, "epe_zero": self.zero / n, "epe_ratio": self.error / max(self.zero, 1e-12),
+                "cosine": self.cosine / n, "pixels": n}
 
 
 def read_instance_masks(path: Path, skip_channels: int = 0) -> np.ndarray:

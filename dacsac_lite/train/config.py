@@ -22,6 +22,10 @@ from typing import Any
 
 import yaml
 
+from dacsac_lite.losses import INCONSISTENCY_THRESHOLD
+from dacsac_lite.objective import LossOptions
+from dacsac_lite.pipeline import DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE
+
 
 @dataclass
 class DataConfig:
@@ -40,18 +44,23 @@ class DataConfig:
 
 @dataclass
 class ModelConfig:
-    """Network architecture (`dacsac_lite.nets`)."""
+    """Network architecture (`dacsac_lite.nets`) and the settings of the two-stage forward (`pipeline.DacsacModel`)."""
 
     preset: str = "paper"  # "paper" (ResNet18) or "lite" (CPU preset)
     dam_position: str = "last"  # "last", "every" or "none" (no DAM: ablations A1/A2)
     shared_encoder: bool = True
     imagenet_weights: str | None = None  # torchvision-format ResNet18 state dict file, never downloaded
     inverse_consistent_ego: bool = True  # one motion and its inverse from both ego calls (`pipeline.inverse_consistent_poses`)
+    height_prior: float = DEFAULT_HEIGHT_PRIOR  # initial object height of L_h (depth units)
+    learn_height_prior: bool = True  # the height prior is a parameter trained with DepthNet
+    splat_upscale: int = DEFAULT_SPLAT_UPSCALE  # sub-pixel samples per side of the stage-1 forward warp
+    inconsistency_threshold: float = INCONSISTENCY_THRESHOLD  # D_diff below which a pixel is consistent (L_mc's mask)
 
 
 @dataclass
-class LossConfig:
-    """Per-phase overrides of the supplement's loss weights, e.g. `{"phase3": {"mr": 0.0}}` (no CSAC)."""
+class LossConfig(LossOptions):
+    """Every option inside the losses (`objective.LossOptions`, one field each) and per-phase overrides of the
+    supplement's loss weights, e.g. `weights: {phase3: {mr: 0.0}}` (no CSAC)."""
 
     weights: dict[str, dict[str, float]] = field(default_factory=dict)
 
@@ -71,6 +80,7 @@ class TrainConfig:
     device: str = "auto"  # "auto", "cpu", "cuda", "cuda:1"
     num_threads: int = 0  # CPU threads of PyTorch; 0 = PyTorch's default (1 is fastest on a crowded machine)
     bf16: bool = False  # bf16 autocast (CUDA only)
+    oracle: list[str] = field(default_factory=list)  # ground truth fed instead of predictions: "depth", "pose" (the ladder)
     out_dir: str = "runs/train"
     val_every: int = 0  # steps between validations; 0 = at the end of every epoch
     val_snippets: int = 32  # validation snippets (0 = the whole validation split)
@@ -126,6 +136,11 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"need data.height, data.width >= 16 and data.snippet_length >= 2, got {d}")
     if not 0 <= d.box_margin <= 1:
         raise ValueError(f"data.box_margin must be in [0, 1], got {d.box_margin}")
+    m = cfg.model
+    if not (m.height_prior > 0 and m.height_prior != float("inf")) or m.splat_upscale < 1 or not m.inconsistency_threshold > 0:
+        raise ValueError(f"need model.height_prior > 0, model.splat_upscale >= 1, model.inconsistency_threshold > 0, got {m}")
+    if not set(t.oracle) <= {"depth", "pose"} or len(set(t.oracle)) != len(t.oracle):
+        raise ValueError(f"train.oracle must list distinct ground truths from 'depth', 'pose', got {t.oracle}")
     if cfg.model.dam_position not in ("last", "every", "none"):
         raise ValueError(f"model.dam_position must be 'last', 'every' or 'none', got {cfg.model.dam_position!r}")
     unknown = set(cfg.loss.weights) - {"phase1", "phase2", "phase3"}
@@ -243,9 +258,15 @@ def _digest(flat: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(flat, sort_keys=True).encode()).hexdigest()[:16]
 
 
+NOT_ARCHITECTURE = frozenset(
+    {"model.imagenet_weights", "model.height_prior", "model.learn_height_prior", "model.splat_upscale",
+     "model.inconsistency_threshold"}
+)  # model fields that do not change which weights a model has
+
+
 def model_fingerprint(cfg: Config) -> str:
-    """Hash of the architecture fields (`model.*` except the init file): equal -> weights load."""
-    flat = {k: v for k, v in flatten(to_dict(cfg)).items() if k.startswith("model.") and k != "model.imagenet_weights"}
+    """Hash of the architecture fields (`model.*` except `NOT_ARCHITECTURE`): equal -> weights load."""
+    flat = {k: v for k, v in flatten(to_dict(cfg)).items() if k.startswith("model.") and k not in NOT_ARCHITECTURE}
     return _digest(flat)
 
 

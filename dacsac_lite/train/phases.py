@@ -11,7 +11,7 @@ psi = the residual-motion-field decoder (the group names below are those of `Dac
 modules). In phase 1 the residual branch is switched off (the
 residual motion is zero, §3.4), so psi is neither run nor trained. Loss weight keys are the
 subscripts of Eq. 6 (`p, g, s, h` of L^{p1}; `mr, ms, mp, mc` of L^{p2}), the keys of
-`dacsac_lite.pipeline.objective`.
+`dacsac_lite.objective.objective`.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from types import MappingProxyType
 
 import torch.nn as nn
 
-from dacsac_lite.pipeline import LOSS_KEYS
+from dacsac_lite.objective import LOSS_KEYS
 
 GROUP_SYMBOLS: Mapping[str, str] = MappingProxyType(
     {"depth": "theta", "motion_encoder": "omega", "ego_decoder": "phi", "residual_decoder": "psi"}

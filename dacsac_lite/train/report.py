@@ -12,17 +12,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from dacsac_lite import viz
 from dacsac_lite.csac import motion_segmentation
-from dacsac_lite.eval.depth import median_scale
-from dacsac_lite.eval.motionseg import object_ious
+from dacsac_lite.eval.motionseg import MIN_MOTION, moving_object_ious
 from dacsac_lite.pipeline import DacsacModel
-from dacsac_lite.train.validation import segmentation_pair, target_csac, to_device
+from dacsac_lite.train.validation import depth_scale, segmentation_pair, target_csac, to_device
 
 
 @dataclass
@@ -34,7 +32,7 @@ class SnippetPrediction:
     boxes: torch.Tensor  # [N,4] of the target
     depth: torch.Tensor  # [1,H,W] predicted, median-scaled to the ground truth
     gt_depth: torch.Tensor  # [1,H,W]
-    residual: torch.Tensor  # [3,H,W] predicted T_res of the pair (source -> target)
+    residual: torch.Tensor  # [3,H,W] predicted T_res of the pair (source -> target), median-scaled with the depth
     gt_residual: torch.Tensor  # [3,H,W]
     inliers: torch.Tensor  # [1,H,W] CSAC fg inlier scores
     segmentation: torch.Tensor  # [1,H,W] bool
@@ -50,23 +48,23 @@ def predict_snippet(model: DacsacModel, batch: Mapping, residual_enabled: bool =
     try:
         batch = to_device(batch, next(model.parameters()).device)
         outputs = model(batch, residual_enabled=residual_enabled)
-        csac = target_csac(outputs, batch)
+        scale = depth_scale(outputs, batch)
+        csac = target_csac(outputs, batch, scale)
     finally:
         for m, mode in was_training.items():
             m.train(mode)
     source, t = segmentation_pair(outputs.images.shape[1])
     gt_depth = batch["gt_depth"][0, t].cpu()
-    depth = outputs.depths[0, t].float().cpu()
-    valid = (gt_depth > 1e-3) & (gt_depth < 80)
-    depth = depth * median_scale(gt_depth[valid].numpy(), depth[valid].numpy())
-    seg = motion_segmentation(csac)[0].cpu()
-    moving = (batch["gt_instance"][0, t] * batch["gt_moving"][0, t]).cpu()
-    ious = object_ious(seg[0].numpy(), moving[0].numpy()) if moving.any() else np.zeros(0)
+    depth = outputs.depths[0, t].float().cpu() * float(scale[0])
+    boxes = [b[t] for b in batch["boxes"]]
+    seg = motion_segmentation(csac, min_motion=MIN_MOTION, boxes=boxes)[0].cpu()
+    ious = moving_object_ious(seg[0].numpy(), batch["gt_instance"][0, t, 0].cpu().numpy(),
+                              batch["gt_moving"][0, t, 0].cpu().numpy(), boxes[0].cpu().numpy())
     gt_res = batch["gt_residual"][0, t] if source == t + 1 else torch.zeros_like(outputs.pair(source, t).residual[0])
     return SnippetPrediction(
         target_image=outputs.images[0, t].cpu(), source_image=outputs.images[0, source].cpu(),
         boxes=batch["boxes"][0][t].cpu(), depth=depth, gt_depth=gt_depth,
-        residual=outputs.pair(source, t).residual[0].float().cpu(), gt_residual=gt_res.cpu(),
+        residual=outputs.pair(source, t).residual[0].float().cpu() * float(scale[0]), gt_residual=gt_res.cpu(),
         inliers=csac.inlier_map[0].cpu(), segmentation=seg, gt_moving=batch["gt_moving"][0, t].cpu(),
         motion_iou=float(ious.mean()) if ious.size else float("nan"),
     )

@@ -21,7 +21,7 @@ from __future__ import annotations
 import contextlib
 import math
 import random
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,8 @@ from tqdm.auto import tqdm
 
 from dacsac_lite.data.folders import SequenceFolder, collate_snippets
 from dacsac_lite.nets import DepthNet, MotionNet
-from dacsac_lite.pipeline import DacsacModel, objective
+from dacsac_lite.objective import LossOptions, objective
+from dacsac_lite.pipeline import DacsacModel, oracle_overrides
 from dacsac_lite.train.checkpoint import check_config, load_checkpoint, load_model, save_checkpoint, set_rng_state
 from dacsac_lite.train.config import Config, from_dict, save_config
 from dacsac_lite.train.distributed import all_finite, barrier, init_distributed, pick_device
@@ -51,15 +52,23 @@ def build_model(cfg: Config) -> DacsacModel:
     depth = DepthNet(preset=m.preset, pretrained=m.imagenet_weights)
     motion = MotionNet(preset=m.preset, dam_position=m.dam_position, shared_encoder=m.shared_encoder,
                        pretrained=m.imagenet_weights)
-    return DacsacModel(depth, motion, preset=m.preset, inverse_consistent_ego=m.inverse_consistent_ego)
+    return DacsacModel(
+        depth, motion, preset=m.preset, height_prior=m.height_prior, learn_height_prior=m.learn_height_prior,
+        splat_upscale=m.splat_upscale, inconsistency_threshold=m.inconsistency_threshold,
+        inverse_consistent_ego=m.inverse_consistent_ego,
+    )
 
 
 def build_dataset(cfg: Config, split: str, train: bool) -> SequenceFolder:
-    """Snippets of `split`; training ones augmented (SC-SfMLearner) with the random box margin of §4.1."""
+    """Snippets of `split`; training ones augmented (SC-SfMLearner); every box with the random margin of §4.1.
+
+    Validation boxes carry the margin too (drawn once, the same in every validation): the boxes a detector
+    would give, so the motion metrics and their box-alone baseline are measured on the boxes the model sees.
+    """
     d = cfg.data
     return SequenceFolder(
         d.root, split=split, sequence_length=d.snippet_length, augment=train and d.augment,
-        height=d.height, width=d.width, seed=cfg.train.seed, box_margin=d.box_margin if train else 0.0,
+        height=d.height, width=d.width, seed=cfg.train.seed, box_margin=d.box_margin,
     )
 
 
@@ -90,13 +99,16 @@ class TrainingObjective(torch.nn.Module):
     DDP then sees the loss as the output and finds unused parameters (the "res" DAM blocks in phase 1) from it.
     """
 
-    def __init__(self, model: DacsacModel) -> None:
+    def __init__(self, model: DacsacModel, options: LossOptions | None = None, oracle: Sequence[str] = ()) -> None:
         super().__init__()
         self.model = model
+        self.options = options
+        self.oracle = tuple(oracle)
 
     def forward(self, batch: dict, phase: Phase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        outputs = self.model(batch, residual_enabled=phase.residual_enabled)
-        return objective(outputs, batch, phase.weights)
+        overrides = oracle_overrides(batch, self.oracle)
+        outputs = self.model(batch, residual_enabled=phase.residual_enabled, overrides=overrides)
+        return objective(outputs, batch, phase.weights, self.options)
 
 
 class Trainer:
@@ -204,7 +216,7 @@ class Trainer:
 
     def _wrap(self) -> torch.nn.Module:
         """`TrainingObjective`, inside DistributedDataParallel in a multi-process run (per phase: trainable sets differ)."""
-        net = TrainingObjective(self.model)
+        net = TrainingObjective(self.model, self.cfg.loss, self.cfg.train.oracle)
         if not self.dist.enabled:
             return net
         ids = [self.device.index] if self.device.type == "cuda" else None
@@ -289,7 +301,8 @@ class Trainer:
         if self.val_set is not None and self.dist.is_main:
             devices = [self.device.index or 0] if self.device.type == "cuda" else []
             with torch.random.fork_rng(devices=devices):
-                metrics = validate(self.model, self.validation_batches(), residual_enabled=get_phase(index).residual_enabled)
+                metrics = validate(self.model, self.validation_batches(), get_phase(index).residual_enabled,
+                                   oracle=self.cfg.train.oracle)
             self.last_metrics = {k: v for k, v in metrics.items() if not math.isnan(v)}
             self.log.write("val", phase=index, epoch=self.progress["epoch"], global_step=self.progress["global_step"], **metrics)
         barrier(self.dist)

@@ -7,10 +7,19 @@ For each validation snippet (target = middle frame `t`):
   left out as LiDAR leaves out the sky); `abs_rel_obj` on the object pixels (`gt_instance > 0`), Table 2's
   "obj"; `abs_rel_constant` is a constant depth under the same median scaling, the floor any learning
   must beat;
-- motion segmentation: CSAC (`csac_loss`) on the residual motion field of the pair (t+1 -> t) inside
-  the boxes of frame t, `motion_segmentation` of its inlier map, IoU per moving object against the
-  ground-truth masks of the moving cars (`dacsac_lite.eval.motionseg`), averaged over objects;
-- the photometric loss L_p of the same forward pass (a noise-free curve, unlike the training loss).
+- residual motion (`eval.motionseg.MotionErrors`): the field of the pair (t+1 -> t), scaled by the depth's
+  median scale, against `gt_residual` on the moving pixels: end-point error in metres (`motion_epe`), that of
+  a zero field (`motion_epe_zero`), their ratio (`motion_epe_ratio`, 1 = no better than no motion) and the
+  mean cosine between the vectors (`motion_cosine`);
+- moving-object segmentation (`eval.motionseg.moving_object_ious`, mean over the moving cars that have a
+  box): CSAC (`csac_loss`) on the scaled field inside the boxes of frame t, `motion_segmentation` of its
+  inlier map where a box whose refined fg motion is below `MIN_MOTION` yields nothing (`motion_iou`); beside
+  it the baselines every pixel of the boxes (`motion_iou_box`), the Otsu foreground of the boxes
+  (`motion_iou_otsu`) and CSAC on the true field with the same depth (`motion_iou_true`). The boxes are those
+  the model is given (with the data set's random margin, seeded);
+- the photometric loss L_p of the same forward pass (a noise-free curve, unlike the training loss), and the
+  photometric error of the pair (t+1 -> t) on its moving and static valid pixels (`photometric_moving`,
+  `photometric_static`).
 
 On real data (KITTI, Cityscapes, Waymo) the prepared validation split may lack some ground truth; each
 metric is computed from the snippets that have what it needs (the photometric loss from all).
@@ -19,7 +28,7 @@ metric is computed from the snippets that have what it needs (the photometric lo
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -27,9 +36,11 @@ from torch.utils.data import DataLoader, Dataset, Subset
 
 from dacsac_lite.csac import CSACResult, csac_loss, motion_segmentation
 from dacsac_lite.data.folders import collate_snippets
-from dacsac_lite.eval.depth import DepthProtocol, evaluate_depth, no_crop
-from dacsac_lite.eval.motionseg import object_ious
-from dacsac_lite.pipeline import DacsacModel, PipelineOutput, objective
+from dacsac_lite.eval.depth import DepthProtocol, evaluate_depth, median_scale, no_crop
+from dacsac_lite.eval.motionseg import MIN_MOTION, MotionErrors, box_union, moving_object_ious
+from dacsac_lite.losses import photometric_error
+from dacsac_lite.objective import objective
+from dacsac_lite.pipeline import DacsacModel, PipelineOutput, oracle_overrides
 
 SYNTHETIC_PROTOCOL = DepthProtocol("synthetic", no_crop)
 CSAC_SEED = 0  # hypotheses of the validation CSAC come from a fixed generator: repeatable numbers
@@ -54,18 +65,86 @@ def segmentation_pair(num_frames: int) -> tuple[int, int]:
     return (t + 1, t) if t + 1 < num_frames else (t - 1, t)
 
 
-def target_csac(outputs: PipelineOutput, batch: Mapping) -> CSACResult:
-    """CSAC (Algorithm 1) on the residual field of the target's segmentation pair, inside the target's boxes."""
+def target_csac(outputs: PipelineOutput, batch: Mapping, scale: torch.Tensor | None = None) -> CSACResult:
+    """CSAC (Algorithm 1) on the residual field of the target's segmentation pair, inside the target's boxes.
+
+    `scale` [B] multiplies field and depth (e.g. the median scale to metres; CSAC's Eq. 3 and 5 are scale-free,
+    its `eps` floor and `MIN_MOTION` are not).
+    """
     source, target = segmentation_pair(outputs.images.shape[1])
-    pair = outputs.pair(source, target)
-    boxes = [b[target] for b in batch["boxes"]]
-    g = torch.Generator(pair.residual.device).manual_seed(CSAC_SEED)
-    return csac_loss(pair.residual.float(), outputs.depths[:, target].float(), boxes, generator=g)
+    residual, depth = outputs.pair(source, target).residual.float(), outputs.depths[:, target].float()
+    if scale is not None:
+        residual, depth = residual * scale.view(-1, 1, 1, 1), depth * scale.view(-1, 1, 1, 1)
+    return csac_at(residual, depth, [b[target] for b in batch["boxes"]])
 
 
-def segment_moving_objects(outputs: PipelineOutput, batch: Mapping) -> torch.Tensor:
-    """§4.4: CSAC inlier map of the target's residual field, thresholded at 0.5 -> bool [B,1,H,W]."""
-    return motion_segmentation(target_csac(outputs, batch))
+def csac_at(residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor]) -> CSACResult:
+    """`csac_loss` with the validation's fixed hypothesis generator (repeatable numbers)."""
+    g = torch.Generator(residual.device).manual_seed(CSAC_SEED)
+    return csac_loss(residual, depth, boxes, generator=g)
+
+
+def depth_scale(outputs: PipelineOutput, batch: Mapping) -> torch.Tensor:
+    """Per-image median scale `median(gt) / median(pred)` of the target frame's depth (valid gt pixels) -> [B]."""
+    t = outputs.images.shape[1] // 2
+    gt, pred = batch["gt_depth"][:, t, 0].cpu().numpy(), outputs.depths[:, t, 0].float().cpu().numpy()
+    scales = []
+    for g, d in zip(gt, pred):
+        valid = (g > SYNTHETIC_PROTOCOL.min_depth) & (g < SYNTHETIC_PROTOCOL.max_depth)
+        scales.append(median_scale(g[valid], d[valid]) if valid.any() else 1.0)
+    return torch.tensor(scales, dtype=torch.float32, device=outputs.depths.device)
+
+
+class MotionValidation:
+    """The motion metrics of the module docstring, accumulated batch by batch (`add`, then `summary`)."""
+
+    def __init__(self) -> None:
+        self.errors = MotionErrors()
+        self.ious: dict[str, list[np.ndarray]] = {"": [], "_box": [], "_otsu": [], "_true": []}
+        self.photometric: dict[str, list[float]] = {"moving": [], "static": []}
+
+    def add(self, outputs: PipelineOutput, batch: Mapping) -> None:
+        """One batch with `gt_depth`, `gt_instance`, `gt_moving`, `gt_residual` (residual branch on)."""
+        source, t = segmentation_pair(outputs.images.shape[1])
+        scale = depth_scale(outputs, batch)
+        pair = outputs.pair(source, t)
+        boxes = [b[t] for b in batch["boxes"]]
+        moving = batch["gt_moving"][:, t, 0]
+        residual = pair.residual.float() * scale.view(-1, 1, 1, 1)
+        depth = outputs.depths[:, t].float() * scale.view(-1, 1, 1, 1)
+        predicted = csac_at(residual, depth, boxes)
+        seg = motion_segmentation(predicted, min_motion=MIN_MOTION, boxes=boxes)
+        if source == t + 1:
+            gt = batch["gt_residual"][:, t].float()
+            for p, g, m in zip(residual.cpu().numpy(), gt.cpu().numpy(), moving.cpu().numpy()):
+                self.errors.add(p, g, m)
+            true = motion_segmentation(csac_at(gt, depth, boxes), min_motion=MIN_MOTION, boxes=boxes)
+        else:
+            true = None
+        H, W = moving.shape[-2:]
+        instance = batch["gt_instance"][:, t, 0].cpu().numpy()
+        for b in range(len(boxes)):
+            args = (instance[b], moving[b].cpu().numpy(), boxes[b].cpu().numpy())
+            self.ious[""].append(moving_object_ious(seg[b, 0].cpu().numpy(), *args))
+            self.ious["_box"].append(moving_object_ious(box_union(args[2], H, W), *args))
+            self.ious["_otsu"].append(moving_object_ious(predicted.fg_mask[b, 0].cpu().numpy(), *args))
+            if true is not None:
+                self.ious["_true"].append(moving_object_ious(true[b, 0].cpu().numpy(), *args))
+        error = photometric_error(outputs.images[:, t], pair.warped_image).float()
+        for name, mask in (("moving", moving[:, None] & pair.valid), ("static", ~moving[:, None] & pair.valid)):
+            if mask.any():
+                self.photometric[name].append(float(error[mask].mean()))
+
+    def summary(self) -> dict[str, float]:
+        """`motion_epe`, `motion_epe_zero`, `motion_epe_ratio`, `motion_cosine`, `motion_iou[_box|_otsu|_true]`, ..."""
+        errors = self.errors.summary()
+        metrics = {f"motion_{k}": v for k, v in errors.items() if k != "pixels"}
+        for suffix, parts in self.ious.items():
+            ious = np.concatenate(parts) if parts else np.zeros(0)
+            metrics[f"motion_iou{suffix}"] = float(ious.mean()) if ious.size else math.nan
+        for name, values in self.photometric.items():
+            metrics[f"photometric_{name}"] = float(np.mean(values)) if values else math.nan
+        return metrics
 
 
 def evenly_spaced_batches(dataset: Dataset, count: int, batch_size: int, num_workers: int = 0) -> DataLoader:
@@ -77,33 +156,34 @@ def evenly_spaced_batches(dataset: Dataset, count: int, batch_size: int, num_wor
 
 
 @torch.no_grad()
-def validate(model: DacsacModel, batches: Iterable[Mapping], residual_enabled: bool = True) -> dict[str, float]:
+def validate(
+    model: DacsacModel, batches: Iterable[Mapping], residual_enabled: bool = True, oracle: Sequence[str] = ()
+) -> dict[str, float]:
     """Metrics of the module docstring over `batches` of collated validation snippets (model in eval mode).
 
     Returns `photometric` and, where the data has the ground truth for them, `abs_rel`, `abs_rel_obj`,
-    `abs_rel_constant`, `a1` (depth) and, with the residual branch on, `motion_iou` (NaN when no moving
-    object is in view). A snippet without ground-truth depth counts for the photometric loss only.
+    `abs_rel_constant`, `a1` (depth) and, with the residual branch on, the motion metrics of `MotionValidation`
+    (NaN when no moving object is in view). `oracle`: ground truths fed instead of predictions
+    (`pipeline.oracle_overrides`), as the run was trained. A snippet without ground-truth depth counts for the photometric loss only.
     """
     was_training = {m: m.training for m in model.modules()}
     model.eval()
     device = next(model.parameters()).device
-    gts, preds, objs, ious, photometric = [], [], [], [], []
-    segmentable = False
+    gts, preds, objs, photometric = [], [], [], []
+    motion = None
     try:
         for batch in batches:
             batch = to_device(batch, device)
-            outputs = model(batch, residual_enabled=residual_enabled)
+            outputs = model(batch, residual_enabled=residual_enabled, overrides=oracle_overrides(batch, oracle))
             t = outputs.images.shape[1] // 2
             photometric.append(float(objective(outputs, batch, {"p": 1.0})[0]))
             if "gt_depth" in batch:
                 gts += list(batch["gt_depth"][:, t, 0].cpu().numpy())
                 preds += list(outputs.depths[:, t, 0].float().cpu().numpy())
                 objs += list((batch["gt_instance"][:, t, 0] > 0).cpu().numpy()) if "gt_instance" in batch else []
-            if residual_enabled and "gt_moving" in batch and "gt_instance" in batch:
-                segmentable = True
-                seg = segment_moving_objects(outputs, batch)[:, 0].cpu().numpy()
-                moving_ids = (batch["gt_instance"][:, t, 0] * batch["gt_moving"][:, t, 0]).cpu().numpy()
-                ious += [object_ious(p, m) for p, m in zip(seg, moving_ids) if m.any()]
+            if residual_enabled and all(f"gt_{k}" in batch for k in ("depth", "moving", "instance", "residual")):
+                motion = motion or MotionValidation()
+                motion.add(outputs, batch)
     finally:
         for m, mode in was_training.items():
             m.train(mode)
@@ -119,7 +199,6 @@ def validate(model: DacsacModel, batches: Iterable[Mapping], residual_enabled: b
             abs_rel_constant=constant.all["abs_rel"],
             a1=depth.all["a1"],
         )
-    if segmentable:
-        all_ious = np.concatenate(ious) if ious else np.zeros(0)
-        metrics["motion_iou"] = float(all_ious.mean()) if all_ious.size else math.nan
+    if motion is not None:
+        metrics.update(motion.summary())
     return metrics

@@ -1,0 +1,210 @@
+"""The paper's objective (Eq. 6) over a `PipelineOutput`, and the options inside its losses.
+
+`objective(outputs, batch, weights, options)` adds `lambda_k L_k` for the keys `p, g, s, h` (L^{p1}) and
+`mr, ms, mp, mc` (L^{p2}) of Eq. 6, each loss one function of `dacsac_lite.losses`. `LossOptions` holds every
+choice inside those losses; its defaults are the paper's values where the paper gives one, and every field is
+reachable from a config (`loss.<field>` in YAML, `--set loss.<field>=...`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import torch
+
+from dacsac_lite.csac import DEFAULT_NUM_HYPOTHESES
+from dacsac_lite.csac import EPS as CSAC_EPS
+from dacsac_lite.losses import (
+    PAPER_GAMMAS,
+    SSIM_WINDOW,
+    TAU,
+    auto_mask,
+    blur,
+    geometric_loss,
+    height_prior_loss,
+    motion_consistency_loss,
+    motion_regularization_loss,
+    motion_smoothness_loss,
+    motion_sparsity_loss,
+    normalize_motion,
+    photometric_loss,
+    sample_at,
+    smoothness_loss,
+)
+from dacsac_lite.pipeline import PipelineOutput, _frames
+
+LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
+MOTION_NORMALIZATIONS = ("none", "translation")
+
+
+@dataclass
+class LossOptions:
+    """Choices inside the losses of `objective` (defaults: the paper's values where it gives them).
+
+    gammas: L_p's (gamma1, gamma2). inconsistency_threshold: None = weight L_p by `1 - D_diff`
+    (SC-SfMLearner / Insta-DM code), a float = mask out pixels with D_diff >= it. mask_disoccluded: drop
+    the pixels the stage-1 forward warp did not reach from L_p and L_g (Insta-DM's mask). auto_mask:
+    Monodepth2's auto-mask in L_p. tau: Eq. 7. csac_*: alpha, beta (Eq. 4), hypotheses per set and the floor
+    of |v_h| of `csac_loss` (L_mr).
+
+    Departures from the paper, each off by default (the paper's value):
+
+    - `ssim_window`: SSIM's window in L_p (3, as SC-SfMLearner / Monodepth2);
+    - `photometric_blur`: standard deviations (pixels) of extra L_p terms on Gaussian-blurred copies of both
+      images (the source blurred, then warped with the same pixel positions); L_p is the mean of the
+      full-resolution term and these. A blurred image has gradients over about sigma pixels, so the warp
+      feels a misalignment of several pixels instead of one (a longer capture range for object motion);
+    - `motion_normalization`: "none" (L_ms and L_mp on the field in depth units) or "translation" (both on
+      the field divided by the RMS of the pair's total translation `t + t_res`, Li et al. 2020's
+      `normalize_motion_map`: scale-free, in units of the camera's motion);
+    - `csac_relative_floor`: Eq. 3's per-axis denominator at least this fraction of |v_h| (`csac.relative_l1`).
+    """
+
+    gammas: list[float] = field(default_factory=lambda: list(PAPER_GAMMAS))
+    inconsistency_threshold: float | None = None
+    mask_disoccluded: bool = True
+    auto_mask: bool = False
+    tau: float = TAU
+    csac_alpha: float = 30.0
+    csac_beta: float = 0.2
+    csac_hypotheses: int | None = DEFAULT_NUM_HYPOTHESES
+    csac_eps: float = CSAC_EPS
+    csac_relative_floor: float = 0.0
+    ssim_window: int = SSIM_WINDOW
+    photometric_blur: list[float] = field(default_factory=list)
+    motion_normalization: str = "none"
+
+    def __post_init__(self) -> None:
+        check_loss_options(self)
+
+
+def _finite(x) -> bool:
+    """x is a real number (not a bool), neither NaN nor infinite."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")
+
+
+def check_loss_options(o: LossOptions) -> None:
+    """Raise ValueError for options no loss can use."""
+    if len(o.gammas) != 2 or not all(_finite(g) and g >= 0 for g in o.gammas) or sum(o.gammas) == 0:
+        raise ValueError(f"loss.gammas must be two finite numbers >= 0, not both 0, got {o.gammas}")
+    if o.inconsistency_threshold is not None and not (_finite(o.inconsistency_threshold) and o.inconsistency_threshold > 0):
+        raise ValueError(f"loss.inconsistency_threshold must be null or a positive number, got {o.inconsistency_threshold}")
+    for name in ("tau", "csac_alpha", "csac_beta", "csac_eps"):
+        if not (_finite(getattr(o, name)) and getattr(o, name) > 0):
+            raise ValueError(f"loss.{name} must be a positive finite number, got {getattr(o, name)!r}")
+    if not (_finite(o.csac_relative_floor) and o.csac_relative_floor >= 0):
+        raise ValueError(f"loss.csac_relative_floor must be a finite number >= 0, got {o.csac_relative_floor!r}")
+    if not (isinstance(o.ssim_window, int) and o.ssim_window >= 3 and o.ssim_window % 2 == 1):
+        raise ValueError(f"loss.ssim_window must be an odd int >= 3, got {o.ssim_window!r}")
+    if not all(_finite(b) and b > 0 for b in o.photometric_blur):
+        raise ValueError(f"loss.photometric_blur must list positive standard deviations (pixels), got {o.photometric_blur}")
+    if o.motion_normalization not in MOTION_NORMALIZATIONS:
+        raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")
+    if o.csac_hypotheses is not None and not (isinstance(o.csac_hypotheses, int) and o.csac_hypotheses >= 1):
+        raise ValueError(f"loss.csac_hypotheses must be null (every vector) or an int >= 1, got {o.csac_hypotheses!r}")
+
+
+def _check_weights(weights: Mapping[str, float]) -> dict[str, float]:
+    unknown = set(weights) - set(LOSS_KEYS)
+    if unknown:
+        raise ValueError(f"unknown loss weight keys {sorted(unknown)}; keys are {LOSS_KEYS}")
+    for k, w in weights.items():
+        if not (isinstance(w, (int, float)) and w >= 0 and w == w and w != float("inf")):
+            raise ValueError(f"loss weight {k!r} must be a finite number >= 0, got {w!r}")
+    return {k: float(w) for k, w in weights.items() if w > 0}
+
+
+def _stack(outputs: PipelineOutput, name: str) -> torch.Tensor:
+    """A field of every pair, concatenated along the batch -> [P*B,...]."""
+    return torch.cat([getattr(p, name) for p in outputs.pairs])
+
+
+def _frame_boxes(batch: Mapping, frames: list[int]) -> list[torch.Tensor]:
+    """batch['boxes'] (B lists of S tensors [N,4]) for the given frames, frame-major -> list of len(frames)*B."""
+    if "boxes" not in batch:
+        raise KeyError("the batch has no 'boxes' (needed by L_h and L_mr)")
+    boxes = batch["boxes"]
+    return [boxes[b][s] for s in frames for b in range(len(boxes))]
+
+
+def objective(
+    outputs: PipelineOutput, batch: Mapping, weights: Mapping[str, float], options: LossOptions | None = None
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Eq. 6: `sum_k lambda_k L_k` over the keys p, g, s, h, mr, ms, mp, mc -> (total, {key: lambda_k L_k}).
+
+    Terms with weight 0 or absent are not computed (phase 1 computes no motion term). Pair terms are taken
+    over all pairs at once: ms and mp are then the mean over pairs, the masked means p, g and mc average
+    over the counted pixels of all pairs, mr is normalised by the box pixels of all pairs (CSAC); frame terms
+    s and h cover all S frames (h: mean over all their boxes). Averaging, not summing, over pairs only
+    rescales the weights (SC-SfMLearner sums its two directions). L_mc pairs each pair with its reverse
+    (both must be computed). L_mr and L_ms use frame 2's depth D2, L_mr frame 2's boxes.
+    """
+    options = options if options is not None else LossOptions()
+    weights = _check_weights(weights)
+    if not weights:
+        raise ValueError("no loss has a positive weight")
+    S = outputs.images.shape[1]
+    sources, targets = [p.source for p in outputs.pairs], [p.target for p in outputs.pairs]
+    I2, D2 = _frames(outputs.images, targets), _frames(outputs.depths, targets)
+    valid = _stack(outputs, "valid")
+    if options.mask_disoccluded:
+        valid = valid & _stack(outputs, "ego_valid")
+    computed, projected = _stack(outputs, "computed_depth"), _stack(outputs, "projected_depth")
+    residual = _stack(outputs, "residual")
+    gammas = tuple(options.gammas)
+
+    def photometric() -> torch.Tensor:
+        warped, mask = _stack(outputs, "warped_image"), valid
+        if options.auto_mask:
+            mask = mask & auto_mask(I2, _frames(outputs.images, sources), warped, gammas)
+        inconsistency = _stack(outputs, "inconsistency")
+        args = (mask, inconsistency, options.inconsistency_threshold, gammas, options.ssim_window)
+        terms = [photometric_loss(I2, warped, *args)]
+        pixels = _stack(outputs, "pixels") if options.photometric_blur else None
+        for sigma in options.photometric_blur:
+            blurred = blur(outputs.images.flatten(0, 1), sigma).view_as(outputs.images)
+            terms.append(photometric_loss(_frames(blurred, targets), sample_at(_frames(blurred, sources), pixels), *args))
+        return sum(terms) / len(terms)
+
+    def motion_field() -> torch.Tensor:
+        """The field L_ms and L_mp see: in depth units, or in units of the pair's total translation."""
+        if options.motion_normalization == "none":
+            return residual
+        return normalize_motion(residual, _stack(outputs, "T_2_to_1")[:, :3, 3, None, None] + residual)
+
+    def height() -> torch.Tensor:
+        frames = outputs.depths.transpose(0, 1).flatten(0, 1)  # frame-major [S*B,1,H,W]
+        boxes = _frame_boxes(batch, list(range(S)))
+        return height_prior_loss(frames, boxes, outputs.K.repeat(S, 1, 1), outputs.height_prior)
+
+    def consistency() -> torch.Tensor:
+        reverse = [outputs.pair(p.target, p.source) for p in outputs.pairs]
+        mask = _stack(outputs, "valid") & _stack(outputs, "consistent")
+        return motion_consistency_loss(
+            _stack(outputs, "T_2_to_1"),
+            residual,
+            _stack(outputs, "T_1_to_2"),
+            torch.cat([r.residual for r in reverse]),
+            _stack(outputs, "pixels"),
+            mask,
+        )
+
+    def regularization() -> torch.Tensor:
+        return motion_regularization_loss(
+            residual, D2, _frame_boxes(batch, targets), alpha=options.csac_alpha, beta=options.csac_beta,
+            num_hypotheses=options.csac_hypotheses, eps=options.csac_eps, relative_floor=options.csac_relative_floor,
+        )
+
+    terms_fn = {
+        "p": photometric,
+        "g": lambda: geometric_loss(computed, projected, valid),
+        "s": lambda: smoothness_loss(1.0 / outputs.depths.flatten(0, 1), outputs.images.flatten(0, 1)),
+        "h": height,
+        "mr": regularization,
+        "ms": lambda: motion_smoothness_loss(motion_field(), D2, options.tau),
+        "mp": lambda: motion_sparsity_loss(motion_field()),
+        "mc": consistency,
+    }
+    terms = {k: weights[k] * terms_fn[k]() for k in LOSS_KEYS if k in weights}
+    return sum(terms.values()), terms
