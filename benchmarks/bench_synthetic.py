@@ -1,11 +1,17 @@
-"""Synthetic world generation speed: frames per second of `render_sequence` (all ground truth included).
+"""Synthetic world generation speed: frames per second of `render_sequence` (all ground truth included),
+and how much of their 2D boxes the moving cars fill.
 
 Target: 20 frames/s or more at 416x128 on 2 CPU cores. Measured for 1 and 2 torch threads (on a
 loaded machine a second thread can cost more than it gives), at 416x128 and 832x256.
 
+Box fill: the "box alone" baseline of moving-object segmentation (every pixel of a moving car's box is
+called moving) scored against the car's mask, as the mean IoU over the moving cars' boxes of every frame
+(`synthetic.box_fill`), for the tight boxes and for boxes widened by the paper's random margin of up to
+10 %, over 10 seeds of 20 frames at 208x64 and 416x128. Target: at most 0.7 with the margin.
+
     python benchmarks/bench_synthetic.py [--quick]
 
-Prints a table and writes benchmarks/results/synthetic.json.
+Prints tables and writes benchmarks/results/synthetic.json.
 """
 
 from __future__ import annotations
@@ -19,9 +25,10 @@ from pathlib import Path
 
 import torch
 
-from dacsac_lite.data.synthetic import render_sequence
+from dacsac_lite.data.synthetic import box_fill, render_sequence
 
 SIZES = [(128, 416), (256, 832)]
+FILL_SIZES = [(64, 208), (128, 416)]
 
 
 def frames_per_second(height: int, width: int, frames: int, repeats: int, seed: int = 0) -> tuple[float, float]:
@@ -35,6 +42,15 @@ def frames_per_second(height: int, width: int, frames: int, repeats: int, seed: 
         wall = min(wall, time.perf_counter() - start)
         cpu = min(cpu, time.process_time() - start_cpu)
     return frames / wall, frames / cpu
+
+
+def mean_box_fill(height: int, width: int, frames: int, seeds: int) -> dict:
+    """`box_fill` pooled over the moving cars' boxes of `seeds` sequences (seed k, margins drawn with seed k)."""
+    fills = [box_fill(render_sequence(frames, height, width, seed), seed=seed) for seed in range(seeds)]
+    boxes = sum(f["boxes"] for f in fills)
+    pooled = {key: sum(f[key] * f["boxes"] for f in fills if f["boxes"]) / boxes for key in ("tight", "margin")}
+    return {"height": height, "width": width, "seeds": seeds, "frames": frames, "moving_boxes": boxes,
+            "box_alone_iou_tight": round(pooled["tight"], 4), "box_alone_iou_margin_10pct": round(pooled["margin"], 4)}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -59,6 +75,13 @@ def main(argv: list[str] | None = None) -> dict:
             )
             print(f"{width}x{height}  threads={threads}  {fps:6.1f} frames/s  ({cpu_fps:6.1f} frames per CPU second)")
     torch.set_num_threads(default_threads)
+    seeds, fill_frames = (2, 5) if args.quick else (10, 20)
+    fill = [mean_box_fill(height, width, fill_frames, seeds) for height, width in FILL_SIZES]
+    for row in fill:
+        print(
+            f"{row['width']}x{row['height']}  box alone IoU over {row['moving_boxes']} moving-car boxes: "
+            f"tight {row['box_alone_iou_tight']:.3f}, 10 % margin {row['box_alone_iou_margin_10pct']:.3f}"
+        )
     result = {
         "benchmark": "synthetic world generation (render_sequence, all ground truth)",
         "frames_per_sequence": frames,
@@ -69,6 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
         "machine": platform.processor() or platform.machine(),
         "torch": torch.__version__,
         "results": rows,
+        "box_fill": fill,
     }
     out = Path(__file__).parent / "results" / "synthetic.json"
     out.parent.mkdir(parents=True, exist_ok=True)

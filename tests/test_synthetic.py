@@ -1,4 +1,5 @@
-"""The synthetic world against hand-derived geometry: plane and box depths, flow, residual, boxes, files."""
+"""The synthetic world against hand-derived geometry: plane and car-part depths, flow, residual, boxes,
+box fill, occlusion, files."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ from dacsac_lite.data import format as fmt
 from dacsac_lite.data.synthetic import (
     KITTI_CENTRE,
     KITTI_FOCAL,
+    box_alone_iou,
+    box_fill,
     kitti_intrinsics,
     render_sequence,
     sequence_seed,
@@ -63,6 +66,7 @@ def test_shapes_types_and_ranges(seq):
     assert len(seq.boxes) == T and all(b.shape[1] == 4 and b.dtype == torch.float32 for b in seq.boxes)
     M = len(seq.moving)
     assert seq.object_poses.shape == (T, M, 4, 4) and seq.object_sizes.shape == (M, 3)
+    assert seq.object_parts.shape == (M, 6, 7, 5)  # body, cabin, 4 wheels; a 12-sided wheel has 7 slabs
     assert sum(seq.moving.values()) == 3  # default: 3 moving cars
     assert seq.depth.max() < 100.0  # the sky is far but below the networks' max depth
 
@@ -101,7 +105,8 @@ def test_sky_depth_is_plane_geometry():
 
 
 def test_lead_car_rear_face_depth():
-    """Without weave the camera looks straight along z: the lead car's rear face is at z = centre - length/2."""
+    """Without weave the camera looks straight along z: the rear face of the lead car's body (which holds the
+    car's centre: ground clearance < half the height < the belt line) is at z = centre - length/2."""
     s = render_sequence(3, H, W, seed=4, weave=0.0, parked_cars=0, moving_cars=1)
     assert s.moving == {1: True}
     for t in range(3):
@@ -118,7 +123,7 @@ def test_lead_car_rear_face_depth():
 def test_flow_is_projection_of_moved_point():
     """flow = project(T_{t->t+1} X_t + residual) - p, with X_t = depth K^-1 p; invalid where the point
     is behind camera t+1 (in this sequence an oncoming car passes the camera)."""
-    s = render_sequence(20, H, W, seed=3)
+    s = render_sequence(20, H, W, seed=6)
     K = s.K.double()
     u, v = pixel_grid(H, W)
     pix = torch.stack([u, v, torch.ones_like(u)]).reshape(3, -1)
@@ -153,6 +158,182 @@ def test_residual_of_a_straight_driving_car_is_its_translation():
         expected = s.cam_to_world[t + 1, :3, :3].T @ step
         got = s.residual[t][:, mask]
         assert torch.allclose(got, expected[:, None].expand_as(got), atol=1e-4)
+
+
+def test_residual_of_every_moving_car_is_its_rigid_motion():
+    """On every pixel of a moving car (body, cabin and wheels alike) the residual is R_{w->c,t+1} (M X - X), X the
+    pixel's world point (from depth and camera pose), M = pose_{t+1} pose_t^-1 the car's step; the turning car
+    rotates, so this is more than a translation."""
+    s = render_sequence(6, 64, 208, seed=1)
+    u, v = pixel_grid(64, 208)
+    rays = torch.linalg.inv(s.K.double()) @ torch.stack([u, v, torch.ones_like(u)]).reshape(3, -1)
+    turning = 0
+    for t in range(5):
+        cam = s.cam_to_world[t].double()
+        X = cam[:3, :3] @ (rays * s.depth[t, 0].double().reshape(1, -1)) + cam[:3, 3:]
+        for i in (i for i, moving in s.moving.items() if moving):
+            mask = (s.instance_masks[t, 0] == i).reshape(-1)
+            step = s.object_poses[t + 1, i - 1].double() @ torch.linalg.inv(s.object_poses[t, i - 1].double())
+            moved = step[:3, :3] @ X[:, mask] + step[:3, 3:]
+            expected = s.cam_to_world[t + 1, :3, :3].double().T @ (moved - X[:, mask])
+            assert torch.allclose(s.residual[t].double().reshape(3, -1)[:, mask], expected, atol=1e-3)
+            turning += int(mask.sum()) if abs(float(step[0, 2])) > 1e-3 else 0
+    assert turning > 100
+
+
+def _world_point(s, t: int, car: int, x: float, y: float, z: float) -> torch.Tensor:
+    """The world point [3] at (x, y, z) in the frame of car id `car` at frame t."""
+    return (s.object_poses[t, car - 1].double() @ torch.tensor([x, y, z, 1.0], dtype=torch.float64))[:3]
+
+
+def _pixel_of(s, t: int, X: torch.Tensor) -> tuple[int, int]:
+    """(v, u) of the pixel centre nearest to the projection of world point X [3] in frame t."""
+    cam = s.cam_to_world[t].double()
+    p = s.K.double() @ (cam[:3, :3].T @ (X - cam[:3, 3]))
+    return round(float(p[1] / p[2])), round(float(p[0] / p[2]))
+
+
+@pytest.fixture(scope="module")
+def lead():
+    """The lead car alone, straight ahead (no weave): the camera sees it square from behind."""
+    return render_sequence(2, 128, 416, seed=4, weave=0.0, parked_cars=0, moving_cars=1)
+
+
+def test_road_shows_under_the_car_between_the_wheels(lead):
+    """Ground clearance (0.30-0.38 m): a ray through the rear of the car 0.12 m above the road, midway between
+    the wheels, passes under the body and meets the road at depth h fy / (v - cy); one 0.5 m up meets the
+    body's rear face at z = centre - length/2."""
+    s, h = lead, 1.65
+    fy, cy = float(s.K[1, 1]), float(s.K[1, 2])
+    _, height, length = s.object_sizes[0].tolist()
+    for t in range(2):
+        v, u = _pixel_of(s, t, _world_point(s, t, 1, 0.0, height / 2 - 0.12, -length / 2))
+        assert int(s.instance_masks[t, 0, v, u]) == 0
+        assert float(s.depth[t, 0, v, u]) == pytest.approx(h * fy / (v - cy), rel=1e-5)
+        v, u = _pixel_of(s, t, _world_point(s, t, 1, 0.0, height / 2 - 0.5, -length / 2))
+        face_z = float(s.object_poses[t, 0, 2, 3] - length / 2 - s.cam_to_world[t, 2, 3])
+        assert int(s.instance_masks[t, 0, v, u]) == 1
+        assert float(s.depth[t, 0, v, u]) == pytest.approx(face_z, rel=1e-5)
+
+
+def test_ray_over_the_boot_beside_the_cabin_sees_past_the_car(lead):
+    """The cabin is narrower than the body (by 0.2 m or more each side at the roof): a ray through the car's
+    rear plane 0.1 m below the roof and 0.1 m inside its side passes over the boot beside the cabin and sees
+    what is behind the car; at the car's middle the same height meets the rear window, set back from the
+    rear face."""
+    s = lead
+    width, height, length = s.object_sizes[0].tolist()
+    for t in range(2):
+        front_z = float(s.object_poses[t, 0, 2, 3] + length / 2 - s.cam_to_world[t, 2, 3])
+        for x in (width / 2 - 0.1, -width / 2 + 0.1):
+            v, u = _pixel_of(s, t, _world_point(s, t, 1, x, -height / 2 + 0.1, -length / 2))
+            assert int(s.instance_masks[t, 0, v, u]) == 0 and float(s.depth[t, 0, v, u]) > front_z
+        v, u = _pixel_of(s, t, _world_point(s, t, 1, 0.0, -height / 2 + 0.1, -length / 2))
+        assert int(s.instance_masks[t, 0, v, u]) == 1
+        assert float(s.depth[t, 0, v, u]) > front_z - length + 0.5
+
+
+def test_cabin_side_depth_is_its_sloped_plane():
+    """A car parked on the right shows the camera its left side: the ray through the point of its cabin's left
+    face (the cabin slab n.x <= d with n most along -x, tilted up: the side leans in) 0.15 m below the roof at
+    the car's middle meets that plane at t = (d - n.o) / (n.dir) (car frame; t is the depth, dir having z = 1)."""
+    s = render_sequence(1, 128, 416, seed=2, weave=0.0, moving_cars=0)
+    cam = s.cam_to_world[0].double()
+    ahead = s.object_poses[0, :, 2, 3] - cam[2, 3]
+    car = next(i for i in range(1, len(s.moving) + 1) if s.object_poses[0, i - 1, 0, 3] > 0 and 6 < ahead[i - 1] < 20)
+    slabs = s.object_parts[car - 1, 1].double()
+    n, d = next((row[:3], row[4]) for row in slabs if row[3] == -math.inf and row[0] < -0.5)
+    assert n[1] < 0 and n[2] == 0  # the side leans in towards the roof
+    y = -float(s.object_sizes[car - 1, 1]) / 2 + 0.15
+    X = _world_point(s, 0, car, float((d - n[1] * y) / n[0]), y, 0.0)
+    v, u = _pixel_of(s, 0, X)
+    to_car = torch.linalg.inv(s.object_poses[0, car - 1].double()) @ cam
+    o = to_car[:3, 3]
+    direction = to_car[:3, :3] @ torch.linalg.inv(s.K.double()) @ torch.tensor([u, v, 1.0], dtype=torch.float64)
+    assert int(s.instance_masks[0, 0, v, u]) == car
+    assert float(s.depth[0, 0, v, u]) == pytest.approx(float((d - n @ o) / (n @ direction)), rel=1e-5)
+
+
+# (pixels, their right / left / lower / upper neighbours) as index pairs into [H,W] maps
+_NEIGHBOURS = [
+    (np.s_[:, :-1], np.s_[:, 1:]),
+    (np.s_[:, 1:], np.s_[:, :-1]),
+    (np.s_[:-1], np.s_[1:]),
+    (np.s_[1:], np.s_[:-1]),
+]
+
+
+def test_moving_cars_partly_hide_each_other():
+    """In every sequence some moving car is partly hidden by another one (the oncoming car in front of the turning
+    car beyond it, either of them behind the lead car): its pixels border another moving car's, 0.5 m nearer."""
+    for seed in range(4):
+        s = render_sequence(10, 64, 208, seed=seed)
+        moving = torch.tensor([False] + list(s.moving.values()))
+        hidden = 0
+        for ids, depth in zip(s.instance_masks[:, 0], s.depth[:, 0]):
+            for a, b in _NEIGHBOURS:
+                nearer = (ids[b] != ids[a]) & moving[ids[b]] & (depth[b] < depth[a] - 0.5)
+                hidden += int((moving[ids[a]] & nearer).sum())
+        assert hidden > 0, seed
+
+
+def _footprints_overlap(corners: torch.Tensor) -> torch.Tensor:
+    """Which pairs of rectangles on the road, given by their corners [M,4,2] (x, z) in order, overlap: bool [M,M]
+    (separating axis test: they are apart iff their projections on some edge normal of either are disjoint)."""
+    edges = corners.roll(-1, 1) - corners
+    normals = torch.stack([-edges[..., 1], edges[..., 0]], -1)  # [M,4,2]
+    M = len(corners)
+    axes = torch.cat([normals[:, None].expand(-1, M, -1, -1), normals[None].expand(M, -1, -1, -1)], 2)  # [M,M,8,2]
+    proj_a = torch.einsum("ikd,ijad->ijka", corners, axes)  # [M,M,4 corners,8 axes]
+    proj_b = torch.einsum("jkd,ijad->ijka", corners, axes)
+    apart = (proj_a.amax(2) < proj_b.amin(2)) | (proj_b.amax(2) < proj_a.amin(2))
+    return ~apart.any(-1)
+
+
+def test_cars_never_overlap():
+    """No two cars' footprints (width x length at their poses) overlap in any frame: moving cars do not drive
+    through each other, parked cars keep off the moving cars' paths and off each other."""
+    signs = torch.tensor([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]], dtype=torch.float64)
+    square = torch.tensor([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]], dtype=torch.float64)
+    assert _footprints_overlap(torch.stack([square, square + 1.5, square + 2.5]))[0].tolist() == [True, True, False]
+    for seed in range(5):
+        s = render_sequence(20, 8, 26, seed=seed)
+        half = s.object_sizes[:, [0, 2]].double() / 2  # [M,2] (x, z)
+        for t in range(20):
+            pose = s.object_poses[t][:, [0, 2]][..., [0, 2, 3]].double()  # [M,2,3]: rotation and centre in (x, z)
+            corners = (signs * half[:, None]) @ pose[..., :2].transpose(1, 2) + pose[:, None, :, 2]  # [M,4,2]
+            overlap = _footprints_overlap(corners) & ~torch.eye(len(half), dtype=torch.bool)
+            assert not overlap.any(), (seed, t, torch.nonzero(overlap) + 1)
+
+
+def test_box_alone_iou_of_a_hand_made_mask():
+    """IoU of "every pixel of the box" against the car's mask: visible / box area for a tight box; a wider
+    (fractional, half-open) box counts every pixel centre inside it, other cars' pixels included."""
+    instance = torch.tensor(
+        [
+            [0, 0, 0, 0, 0, 0, 0, 0],
+            [0, 1, 1, 1, 0, 0, 0, 0],
+            [0, 1, 1, 1, 1, 1, 0, 0],
+            [0, 0, 1, 0, 0, 1, 0, 0],
+            [0, 0, 0, 0, 2, 2, 2, 0],
+            [0, 0, 0, 0, 2, 2, 2, 0],
+        ]
+    )
+    boxes = torch.tensor([[1.0, 1.0, 6.0, 4.0], [4.0, 4.0, 7.0, 6.0], [0.5, 0.5, 6.5, 4.5], [0.0, 0.0, 2.0, 2.0]])
+    ids = torch.tensor([1, 2, 1, 3])
+    iou = box_alone_iou(instance, boxes, ids)
+    assert torch.allclose(iou, torch.tensor([10 / 15, 1.0, 10 / 24, 0.0]))
+
+
+def test_moving_cars_fill_their_boxes_far_less_than_boxes():
+    """Box alone against the moving cars' masks (seed 0): tight boxes < 0.85, the paper's 10 % random margin
+    lowers it further; without a margin `margin` equals `tight`."""
+    s = render_sequence(10, 64, 208, seed=0)
+    fill = box_fill(s)
+    print(fill)
+    assert fill["boxes"] > 20
+    assert fill["tight"] < 0.85 and fill["margin"] < fill["tight"] - 0.05
+    assert box_fill(s, max_margin=0.0)["margin"] == pytest.approx(fill["tight"])
 
 
 def test_deterministic_by_seed():

@@ -5,24 +5,37 @@ The world (metres, OpenCV axes: x right, y down, z forward; world = camera 0 at 
 - the road is the plane `y = camera_height`; sidewalks are boxes raised by a kerb;
 - facades are boxes on both sides with a varying setback (gaps show a back wall further out);
 - the sky is the plane `z = Z_sky`, a far but static surface, so it warps rigidly like everything else;
-- cars are oriented boxes standing on the road: parked ones (static) and moving ones with their own
-  speed and yaw rate.
+- cars stand on the road: parked ones (static, kept clear of the moving cars' paths) and moving ones with
+  their own speed and yaw rate: a lead car in the camera's lane, an oncoming car in the other lane, a
+  second oncoming car beyond it (which partly hides it) turning off, then repeating. No two cars overlap.
+
+A car is a union of six rigid convex parts in its own frame (origin at the centre of the box of size
+`object_sizes` holding them all, the car-to-world pose `object_poses`), all with the car's id and motion:
+a body raised above the road (ground clearance: the road shows under it between the wheels), its bonnet
+sloping to the nose and its tail chamfered; a cabin on it, narrower than the body with sloped sides, set
+back from the front, with sloped windscreen and rear window, up to the roof; four wheels, 12-sided prisms
+standing on the road just inside the body's sides. So a car fills its 2D box far less than a box would
+(`box_fill` measures it). Each part is an intersection of slabs `lo <= n.x <= hi` (a lone face has
+lo = -inf); a static box is the same with the three axis slabs.
 
 Every pixel centre casts a ray `X(t) = o + t d` with `d = R K^-1 [u, v, 1]^T`; it is intersected
-analytically with the two planes and (slab method, in each box's own frame) with every box; the nearest
-hit wins. Because the camera-frame direction has z = 1, the ray parameter `t` is the depth.
+analytically with the two planes and, by the slab method generalised to any slab normal, with every
+convex piece (static box or car part, in its own frame) whose screen rectangle holds the pixel; the
+nearest hit wins. Because the camera-frame direction has z = 1, the ray parameter `t` is the depth.
 
 Colours are functions of surface coordinates (world coordinates on static surfaces, the car's own
-coordinates on cars), so a surface point has the same colour in every frame (brightness constancy, no
-lighting). Like a real camera integrating light over a pixel, textures are box-filtered over the
-pixel's footprint on the surface (ray differentials): stripes and windows use the exact box-filtered
+coordinates on cars) and of the face hit, so a surface point has the same colour in every frame
+(brightness constancy, no lighting). Cars: paint with noise and a stripe on the body and the roof, lamps
+on the body's front and back, dark glass on the cabin's other faces, dark tyres. Like a real camera
+integrating light over a pixel, textures are box-filtered over the pixel's footprint on the surface (ray
+differentials on the plane of the face hit): stripes, windows, glass and lamps use the exact box-filtered
 pulse, noise octaves finer than the footprint fade to their mean. This keeps far surfaces free of
 aliasing, which would otherwise break photometric matching between frames.
 
 Ground truth per frame: depth (z in camera coordinates), instance ids (car id, 0 = not an object),
-2D boxes of the visible cars, and, from frame t to t+1, optical flow (valid where the point is still in
-front of camera t+1) and the residual object motion `X_{t+1} - T_{t->t+1} X_t` in camera t+1
-coordinates (zero on static points).
+2D boxes of the visible cars (tight around their visible pixels), and, from frame t to t+1, optical
+flow (valid where the point is still in front of camera t+1) and the residual object motion
+`X_{t+1} - T_{t->t+1} X_t` in camera t+1 coordinates (zero on static points).
 """
 
 from __future__ import annotations
@@ -38,6 +51,7 @@ import torch
 from tqdm.auto import tqdm
 
 from dacsac_lite.data import format as fmt
+from dacsac_lite.data.boxes import add_random_margin
 
 # KITTI raw camera 02 (2011_09_26): focal length and principal point at 1242 x 375 pixels.
 KITTI_SIZE = (375, 1242)
@@ -65,9 +79,9 @@ class WorldOptions:
     weave_period: float = 32.0  # frames per weave
     lane_width: float = 3.0  # two lanes, the camera drives in the right one
     parked_cars: int = 8  # static cars along both kerbs
-    moving_cars: int = 3  # lead car, oncoming car, turning car, then repeating
+    moving_cars: int = 3  # lead car, oncoming car, turning oncoming car beyond it, then repeating
     car_speed: tuple[float, float] = (0.5, 1.4)  # speed range (m/frame) of oncoming / turning cars
-    turn_rate: float = 0.02  # largest |yaw rate| (rad/frame) of turning cars
+    turn_rate: float = 0.02  # largest |yaw rate| (rad/frame) of turning cars (less if they would leave the road)
     sky_distance: float = 85.0  # distance of the sky plane ahead of the middle frame's camera (see `_sky_plane`)
     min_box_pixels: int = 20  # visible cars with fewer pixels get no 2D box,
     min_box_size: int = 4  # nor those whose box is thinner than this (pixels) in either direction
@@ -97,7 +111,9 @@ class SyntheticSequence:
     box_ids: list[torch.Tensor]  # T x [N_t] int64, the car id of each box
     moving: dict[int, bool]  # car id -> moves in the world
     object_poses: torch.Tensor  # [T,M,4,4] car-to-world of car id m+1 (box centre, x right, y down, z forward)
-    object_sizes: torch.Tensor  # [M,3] (width, height, length) of car id m+1
+    object_sizes: torch.Tensor  # [M,3] (width, height, length) of car id m+1 (the box holding all its parts)
+    object_parts: torch.Tensor  # [M,6,K,5] body, cabin, 4 wheels of car id m+1 as slabs lo <= n.x <= hi (n, lo, hi)
+    # in the car's frame (lo = -inf for a lone face; rows (0, 0, 0, -inf, inf) pad and constrain nothing)
     flow: torch.Tensor  # [T-1,2,H,W] (du, dv) from frame t to t+1
     flow_valid: torch.Tensor  # [T-1,1,H,W] bool: the point is in front of camera t+1 (else flow = 0)
     residual: torch.Tensor  # [T-1,3,H,W] X_{t+1} - T_{t->t+1} X_t in camera t+1 coordinates
@@ -105,16 +121,21 @@ class SyntheticSequence:
 
 @dataclass
 class _World:
-    """Scene layout: static boxes, car boxes with per-frame poses, planes, materials."""
+    """Scene layout: static boxes, cars (convex parts) with per-frame poses, planes, materials."""
 
     road_y: float
     sky_z: float
     static_centre: torch.Tensor  # [S,3]
     static_half: torch.Tensor  # [S,3]
+    static_slabs: torch.Tensor  # [S,3,5] each box as its axis slabs lo <= n.x <= hi about its centre
     static_material: torch.Tensor  # [S] SIDEWALK or FACADE
     static_colour: torch.Tensor  # [S,3]
     static_offset: torch.Tensor  # [S] window pattern offset along the facade
-    car_half: torch.Tensor  # [M,3] half extents (width, height, length)
+    car_half: torch.Tensor  # [M,3] half extents (width, height, length) of the box holding all parts
+    car_slabs: torch.Tensor  # [M,6,_PART_SLABS,5] body, cabin, 4 wheels as slabs lo <= n.x <= hi (car frame)
+    car_part_centre: torch.Tensor  # [M,6,3] centre of each part's bounding box (car frame)
+    car_part_half: torch.Tensor  # [M,6,3] half extents of each part's bounding box
+    car_trim: torch.Tensor  # [M,4] paint layout (car frame): belt line y, sill y, pillar z, lamps' top y
     car_colour: torch.Tensor  # [M,3]
     car_moving: torch.Tensor  # [M] bool
     car_poses: np.ndarray  # [T,M,4,4] float64 car-to-world
@@ -217,8 +238,120 @@ def _static_boxes(z_range: tuple[float, float], opt: WorldOptions, rng: np.rando
     return boxes
 
 
-def _cars(num_frames: int, cam: np.ndarray, opt: WorldOptions, rng: np.random.Generator) -> list[tuple]:
-    """Moving cars then parked cars: (half extents[3], colour[3], moving, poses[T,4,4])."""
+# ----------------------------------------------------------------------------------------------
+# Car model: a union of convex parts in the car's frame
+# ----------------------------------------------------------------------------------------------
+
+_BODY, _CABIN = 0, 1  # part indices of a car; parts 2-5 are its wheels
+_WHEEL_SIDES = 12  # a wheel is a regular prism with this many sides around its axle
+_PART_SLABS = _WHEEL_SIDES // 2 + 1  # slabs per car part (a wheel's count; the others are padded)
+_NO_SLAB = np.array([0.0, 0.0, 0.0, -np.inf, np.inf])  # pads a part's slab list, constrains nothing
+
+
+def _range(axis: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`lo <= x_axis <= hi` as half-spaces [2,4] (n.x <= d) and its bounds lo [3], hi [3]."""
+    planes = np.zeros((2, 4))
+    planes[0, axis], planes[0, 3] = 1.0, hi
+    planes[1, axis], planes[1, 3] = -1.0, -lo
+    box_lo, box_hi = np.full(3, -np.inf), np.full(3, np.inf)
+    box_lo[axis], box_hi[axis] = lo, hi
+    return planes, box_lo, box_hi
+
+
+def _prism(points: np.ndarray, axes: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The prism over the convex polygon `points` [K,2] (in order) of the plane `axes`: half-spaces [K,4]
+    and its bounds lo [3], hi [3] (infinite along the third axis)."""
+    edge = np.roll(points, -1, 0) - points
+    n2 = np.stack([edge[:, 1], -edge[:, 0]], -1) / np.linalg.norm(edge, axis=1, keepdims=True)
+    d = (n2 * points).sum(1)
+    outward = np.where((n2 @ points.mean(0)) < d, 1.0, -1.0)  # the centroid is inside
+    planes = np.zeros((len(points), 4))
+    planes[:, list(axes)] = n2 * outward[:, None]
+    planes[:, 3] = d * outward
+    lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
+    lo[list(axes)], hi[list(axes)] = points.min(0), points.max(0)
+    return planes, lo, hi
+
+
+def _part(*pieces: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The convex intersection of pieces (half-spaces [K,4], lo [3], hi [3]) as slabs [N,5] `lo <= n.x <= hi`
+    (opposite planes paired, a lone plane gets lo = -inf, repeated planes dropped) and its bounding box
+    (centre [3], half extents [3])."""
+    planes = np.concatenate([piece[0] for piece in pieces])
+    lo, hi = np.max([piece[1] for piece in pieces], 0), np.min([piece[2] for piece in pieces], 0)
+    used = np.zeros(len(planes), dtype=bool)
+    slabs = []
+    for i, plane in enumerate(planes):
+        if used[i]:
+            continue
+        used |= np.abs(planes - plane).max(1) < 1e-9
+        opposite = np.nonzero(np.abs(planes[:, :3] + plane[:3]).max(1) < 1e-9)[0]
+        used[opposite] = True
+        slabs.append([*plane[:3], -planes[opposite[0], 3] if len(opposite) else -np.inf, plane[3]])
+    return np.array(slabs), (lo + hi) / 2, (hi - lo) / 2
+
+
+def _box_part(half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The box `|x| <= half` [3] as `_part`: its 3 axis slabs [3,5], centre 0 [3], `half` [3]."""
+    return _part(*(_range(k, -h, h) for k, h in enumerate(half)))
+
+
+def _wheel(centre: np.ndarray, radius: float, x_range: tuple[float, float]) -> tuple[np.ndarray, ...]:
+    """A wheel as `_part`: the regular prism around the x axis through `centre` (z, y) with inner radius
+    `radius` and a flat bottom side (standing on the road), over `x_range`."""
+    angle = 2 * np.pi * (np.arange(_WHEEL_SIDES) + 0.5) / _WHEEL_SIDES
+    rim = radius / np.cos(np.pi / _WHEEL_SIDES) * np.stack([np.sin(angle), np.cos(angle)], -1)
+    return _part(_prism(centre + rim, (2, 1)), _range(0, *x_range))
+
+
+def _car_parts(half: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """A random car filling the box `|x| <= half` [3] (y down, road at y = half[1], front at z = +half[2]):
+    its parts (body, cabin, 4 wheels) as slabs [6,_PART_SLABS,5], their bounding boxes (centres [6,3],
+    half extents [6,3]) and its paint trim [4] (belt line y, sill y, pillar z, lamps' top y).
+
+    The body is raised above the road (ground clearance 0.30-0.38 m), its bonnet sloping down to the nose,
+    its tail chamfered; the cabin on it is narrower (sloped sides), set back from the front, with sloped
+    windscreen and rear window up to the roof; the wheels stand on the road, their outer faces 4 cm inside
+    the body's sides.
+    """
+    hx, hy, hz = half
+    length, height = 2 * hz, 2 * hy
+    sill = hy - rng.uniform(0.30, 0.38)
+    belt = hy - rng.uniform(0.58, 0.64) * height
+    floor, base, roof = belt + 0.05, hx - 0.05, hx - 0.05 - rng.uniform(0.15, 0.22)
+    front = hz - rng.uniform(0.24, 0.28) * length
+    back = -hz + rng.uniform(0.14, 0.20) * length
+    nose = belt + rng.uniform(0.16, 0.24)  # the bonnet slopes down from the windscreen to the nose
+    zy = [(-hz, sill), (hz, sill), (hz, nose), (front, belt), (-hz + 0.2, belt), (-hz, belt + 0.08)]
+    body = _part(_prism(np.array(zy), (2, 1)), _range(0, -hx, hx))
+    side = [(-base, floor), (base, floor), (roof, -hy), (-roof, -hy)]
+    ends = [(back, floor), (front, floor), (front - rng.uniform(0.6, 0.8), -hy), (back + rng.uniform(0.3, 0.5), -hy)]
+    cabin = _part(_prism(np.array(side), (0, 1)), _prism(np.array(ends), (2, 1)))
+
+    radius, tyre = rng.uniform(0.30, 0.34), rng.uniform(0.19, 0.23)
+    axles = (hz - rng.uniform(0.18, 0.22) * length, -hz + rng.uniform(0.20, 0.25) * length)
+    tyres = ((-hx + 0.04, -hx + 0.04 + tyre), (hx - 0.04 - tyre, hx - 0.04))
+    wheels = [_wheel(np.array([z, hy - radius]), radius, x) for z in axles for x in tyres]
+    parts = [body, cabin, *wheels]
+    slabs = np.stack([np.concatenate([p[0], np.tile(_NO_SLAB, (_PART_SLABS - len(p[0]), 1))]) for p in parts])
+    boxes = np.array([p[1:] for p in parts])  # [6,2,3]
+    return slabs, boxes[:, 0], boxes[:, 1], np.array([belt, sill, (front + back) / 2, nose + 0.02])
+
+
+def _clear_of(xz: np.ndarray, half: np.ndarray, poses: np.ndarray, other: np.ndarray) -> bool:
+    """Whether a car heading along z at `xz` ([2], or [T,2] frame by frame; half extents [3]) keeps 0.3 m
+    clear of a car driving with `poses` [T,4,4] (half extents `other` [3]), whose footprint widens with its
+    heading."""
+    dx = np.abs(poses[:, 0, 3] - xz[..., 0]) - half[0] - other[0] - np.abs(poses[:, 0, 2]) * other[2]
+    dz = np.abs(poses[:, 2, 3] - xz[..., 1]) - half[2] - other[2]
+    return bool((np.maximum(dx, dz) > 0.3).all())
+
+
+def _cars(
+    num_frames: int, cam: np.ndarray, opt: WorldOptions, rng: np.random.Generator, shapes: np.random.Generator
+) -> list[tuple]:
+    """Moving cars then parked cars: (half extents[3], `_car_parts`..., colour[3], moving, poses[T,4,4]);
+    `shapes` draws the car shapes, so that the layout drawn from `rng` does not depend on them."""
     h, lane = opt.camera_height, opt.lane_width
     T, span = num_frames, max(num_frames - 1, 1)
     cam_speed = cam[-1, 2, 3] / span if num_frames > 1 else opt.speed
@@ -226,6 +359,9 @@ def _cars(num_frames: int, cam: np.ndarray, opt: WorldOptions, rng: np.random.Ge
 
     def new_half() -> np.ndarray:
         return np.array([rng.uniform(1.7, 1.95), rng.uniform(1.4, 1.7), rng.uniform(3.8, 4.8)]) / 2
+
+    def add(half: np.ndarray, moving: bool, poses: np.ndarray) -> None:
+        cars.append((half, *_car_parts(half, shapes), _car_colour(rng), moving, poses))
 
     for k in range(opt.moving_cars):
         half = new_half()
@@ -238,19 +374,28 @@ def _cars(num_frames: int, cam: np.ndarray, opt: WorldOptions, rng: np.random.Ge
             speed = rng.uniform(*opt.car_speed)
             z_start = min(8.0 + (speed + cam_speed) * rng.uniform(0.6, 1.0) * span, 70.0) + 20.0 * rank
             poses = _drive(np.array([-lane / 2, h - half[1], z_start]), np.pi, speed, 0.0, T)
-        else:  # car ahead in the other lane, turning
-            rate = rng.uniform(opt.turn_rate / 3, opt.turn_rate) * rng.choice([-1.0, 1.0])
-            start = np.array([-lane / 2, h - half[1], rng.uniform(15.0, 30.0) + 15.0 * rank])
-            poses = _drive(start, 0.0, rng.uniform(*opt.car_speed), rate, T)
-        cars.append((half, _car_colour(rng), True, poses))
+            oncoming = (z_start, speed)
+        else:  # oncoming car beyond that one (which partly hides it), never catching up with it, turning off
+            rate = rng.uniform(opt.turn_rate / 3, opt.turn_rate)
+            side = rng.choice([-1.0, 1.0])  # +1 turns to its right (to our left)
+            start = np.array([-lane / 2, h - half[1], oncoming[0] + rng.uniform(15.0, 30.0)])
+            speed = min(rng.uniform(*opt.car_speed), oncoming[1])
+            for side in (side, -side):  # the other way if it would meet a car
+                room = lane + 2.0 - half[0] - 0.3 + side * start[0]  # to the kerb on that side
+                poses = _drive(start, np.pi, speed, side * min(rate, 2 * room / (speed * span**2)), T)
+                if all(_clear_of(c[-1][:, [0, 2], 3], c[0], poses, half) for c in cars):
+                    break
+        add(half, True, poses)
 
     taken: list[tuple[float, float, float]] = []
+    paths = [(c[-1], c[0]) for c in cars]  # moving cars: poses [T,4,4], half extents [3]
     for _ in range(opt.parked_cars):
         half = new_half()
         for _try in range(50):
             side = rng.choice([-1.0, 1.0])
             z = rng.uniform(4.0, cam[-1, 2, 3] + 50.0)
-            if all(s != side or abs(z - z2) > half[2] + l2 + 0.8 for s, z2, l2 in taken):
+            apart = all(s != side or abs(z - z2) > half[2] + l2 + 0.8 for s, z2, l2 in taken)
+            if apart and all(_clear_of(np.array([side * (lane + 1.0), z]), half, *path) for path in paths):
                 break
         else:
             continue
@@ -258,7 +403,7 @@ def _cars(num_frames: int, cam: np.ndarray, opt: WorldOptions, rng: np.random.Ge
         yaw = (0.0 if side > 0 else np.pi) + rng.normal(0, 0.03)
         centre = np.array([side * (lane + 1.0 + rng.normal(0, 0.1)), h - half[1], z])
         poses = np.repeat(_yaw_pose(np.array(yaw), centre)[None], T, 0)
-        cars.append((half, _car_colour(rng), False, poses))
+        add(half, False, poses)
     return cars
 
 
@@ -270,26 +415,39 @@ def _sky_plane(camera_z: np.ndarray, distance: float) -> float:
     return float(max(z, camera_z[-1] + 40.0))
 
 
-def _build_world(num_frames: int, cam: np.ndarray, opt: WorldOptions, rng: np.random.Generator) -> _World:
-    """Lay out the street around the camera path."""
+def _build_world(
+    num_frames: int, cam: np.ndarray, opt: WorldOptions, rng: np.random.Generator, shapes: np.random.Generator
+) -> _World:
+    """Lay out the street around the camera path (car shapes drawn from `shapes`)."""
     sky_z = _sky_plane(cam[:, 2, 3], opt.sky_distance)
     statics = _static_boxes((-15.0, sky_z), opt, rng)
-    cars = _cars(num_frames, cam, opt, rng)
+    cars = _cars(num_frames, cam, opt, rng, shapes)
     lo = np.array([b[0] for b in statics])
     hi = np.array([b[1] for b in statics])
     f32 = torch.float32
+    M = len(cars)
+    columns = list(zip(*cars)) if cars else [()] * 8
+
+    def stacked(i: int, *shape: int) -> torch.Tensor:
+        return torch.tensor(np.array(columns[i]).reshape(M, *shape), dtype=f32)
+
     return _World(
         road_y=opt.camera_height,
         sky_z=float(sky_z),
         static_centre=torch.tensor((lo + hi) / 2, dtype=f32),
         static_half=torch.tensor((hi - lo) / 2, dtype=f32),
+        static_slabs=torch.tensor(np.array([_box_part(h)[0] for h in (hi - lo) / 2]), dtype=f32),
         static_material=torch.tensor([b[2] for b in statics]),
         static_colour=torch.tensor(np.array([b[3] for b in statics]), dtype=f32),
         static_offset=torch.tensor([b[4] for b in statics], dtype=f32),
-        car_half=torch.tensor(np.array([c[0] for c in cars]).reshape(-1, 3), dtype=f32),
-        car_colour=torch.tensor(np.array([c[1] for c in cars]).reshape(-1, 3), dtype=f32),
-        car_moving=torch.tensor([c[2] for c in cars], dtype=torch.bool),
-        car_poses=np.stack([c[3] for c in cars], 1) if cars else np.zeros((num_frames, 0, 4, 4)),
+        car_half=stacked(0, 3),
+        car_slabs=stacked(1, 6, _PART_SLABS, 5),
+        car_part_centre=stacked(2, 6, 3),
+        car_part_half=stacked(3, 6, 3),
+        car_trim=stacked(4, 4),
+        car_colour=stacked(5, 3),
+        car_moving=torch.tensor(columns[6], dtype=torch.bool),
+        car_poses=np.stack(columns[7], 1) if cars else np.zeros((num_frames, 0, 4, 4)),
         lane_width=opt.lane_width,
     )
 
@@ -348,18 +506,24 @@ def _screen_rects(
     return rects
 
 
-def _slab(origin: torch.Tensor, dirs: torch.Tensor, half: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Ray / axis-aligned box `|X| <= half`, slab method: origin [3], dirs [...,3] -> (t [...], entry axis [...]).
+def _slabs(origin: torch.Tensor, dirs: torch.Tensor, slabs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ray / convex polyhedron `lo <= n.x <= hi` for all its slabs, the slab method with any slab normals:
+    origin [3], dirs [...,3], slabs [K,5] (n, lo, hi) -> (t [...], slab of the entry face [...]).
 
-    `t` is +inf where the ray misses the box or starts inside it.
+    The ray is inside slab k for t between `(lo - n.o) / n.d` and `(hi - n.o) / n.d`; it meets the polyhedron
+    where all these intervals overlap, entering at the largest entry value. A lone half-space has lo = -inf.
+    `t` is +inf where the ray misses the polyhedron or starts inside it.
     """
-    d = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
-    t1 = (-half - origin) / d
-    t2 = (half - origin) / d
-    t_near, axis = torch.minimum(t1, t2).max(-1)
+    n = slabs[:, :3]
+    speed = dirs @ n.T  # [...,K]
+    speed = torch.where(speed.abs() < 1e-12, torch.full_like(speed, 1e-12), speed)
+    gap = n @ origin
+    t1 = (slabs[:, 3] - gap) / speed
+    t2 = (slabs[:, 4] - gap) / speed
+    t_near, k = torch.minimum(t1, t2).max(-1)
     t_far = torch.maximum(t1, t2).amin(-1)
     hit = (t_near <= t_far) & (t_near > _EPS)
-    return torch.where(hit, t_near, torch.full_like(t_near, math.inf)), axis
+    return torch.where(hit, t_near, torch.full_like(t_near, math.inf)), k
 
 
 @dataclass
@@ -369,7 +533,8 @@ class _Hits:
     depth: torch.Tensor  # [P]
     kind: torch.Tensor  # [P] ROAD, SKY or BOX
     box: torch.Tensor  # [P] index into static boxes then cars (for kind BOX)
-    axis: torch.Tensor  # [P] axis of the hit face's normal in the surface frame
+    part: torch.Tensor  # [P] part of the car (body, cabin, wheels), 0 on static boxes
+    normal: torch.Tensor  # [P,3] outward unit normal of the hit face (world)
     point: torch.Tensor  # [P,3] world point
 
 
@@ -377,6 +542,44 @@ def _pixel_grid(height: int, width: int) -> torch.Tensor:
     """Pixel centres (u, v) as [2,H,W] float32."""
     v, u = torch.meshgrid(torch.arange(height), torch.arange(width), indexing="ij")
     return torch.stack([u, v]).float()
+
+
+@dataclass
+class _Pieces:
+    """The convex pieces of one frame: static boxes, then the 6 parts of every car (N pieces)."""
+
+    frame: np.ndarray  # [N,3] world origin of the piece's frame (box centre, car centre)
+    rotation: np.ndarray  # [N,3,3] world-from-frame rotation (a yaw)
+    yaw: np.ndarray  # [N]
+    centre: np.ndarray  # [N,3] world centre of the piece's bounding box
+    half: np.ndarray  # [N,3] its half extents (in the piece's frame)
+    slabs: list[torch.Tensor]  # N x [K,5] in the piece's frame
+    normals: torch.Tensor  # [N,_PART_SLABS,3] slab normals in world coordinates
+    owner: torch.Tensor  # [N] index into static boxes then cars
+    part: torch.Tensor  # [N] part of the car, 0 for static boxes
+
+
+def _pieces(world: _World, poses: np.ndarray) -> _Pieces:
+    """Every convex piece of the world with the cars at `poses` [M,4,4]."""
+    S, (M, Q) = world.static_centre.shape[0], world.car_slabs.shape[:2]
+    static_centre = world.static_centre.double().numpy()
+    rotation = np.concatenate([np.tile(np.eye(3), (S, 1, 1)), np.repeat(poses[:, :3, :3], Q, 0)])
+    frame = np.concatenate([static_centre, np.repeat(poses[:, :3, 3], Q, 0)])
+    offset = np.concatenate([np.zeros((S, 3)), world.car_part_centre.double().numpy().reshape(-1, 3)])
+    normals = torch.zeros(S + M * Q, _PART_SLABS, 3, dtype=torch.float64)
+    normals[:S, :3] = world.static_slabs[..., :3].double()
+    normals[S:] = world.car_slabs[..., :3].reshape(M * Q, _PART_SLABS, 3).double()
+    return _Pieces(
+        frame=frame,
+        rotation=rotation,
+        yaw=np.arctan2(rotation[:, 0, 2], rotation[:, 0, 0]),
+        centre=frame + (rotation @ offset[..., None])[..., 0],
+        half=np.concatenate([world.static_half.numpy(), world.car_part_half.numpy().reshape(-1, 3)]),
+        slabs=[*world.static_slabs, *world.car_slabs.reshape(M * Q, _PART_SLABS, 5)],
+        normals=(torch.from_numpy(rotation)[:, None] @ normals[..., None])[..., 0].float(),
+        owner=torch.cat([torch.arange(S), S + torch.arange(M).repeat_interleave(Q)]),
+        part=torch.cat([torch.zeros(S, dtype=torch.long), torch.arange(Q).repeat(M)]),
+    )
 
 
 def _cast(
@@ -389,38 +592,36 @@ def _cast(
     origin = torch.tensor(cam_to_world[:3, 3], dtype=torch.float32)
 
     poses = world.car_poses[frame]
-    car_yaw = np.arctan2(poses[:, 0, 2], poses[:, 0, 0])
-    centre = np.concatenate([world.static_centre.numpy(), poses[:, :3, 3]])
-    yaw = np.concatenate([np.zeros(world.static_centre.shape[0]), car_yaw])
-    half = torch.cat([world.static_half, world.car_half])
+    pieces = _pieces(world, poses)
     world_to_cam = np.linalg.inv(cam_to_world)
-    rects = _screen_rects(centre, yaw, half.double().numpy(), world_to_cam, K.double().numpy(), (height, width))
+    rects = _screen_rects(pieces.centre, pieces.yaw, pieces.half, world_to_cam, K.double().numpy(), (height, width))
+    origins = torch.tensor(((cam_to_world[:3, 3] - pieces.frame)[:, None] @ pieces.rotation)[:, 0], dtype=torch.float32)
+    rotation = torch.tensor(pieces.rotation, dtype=torch.float32)
+    seen = np.nonzero((rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2]))[0].tolist()
 
     t_box = torch.full((height, width), math.inf)
-    box = torch.zeros(height, width, dtype=torch.long)
-    axis = torch.zeros(height, width, dtype=torch.long)
-    for n in np.nonzero((rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2]))[0]:
-        v0, v1, u0, u1 = rects[n]
-        o = origin - torch.tensor(centre[n], dtype=torch.float32)
+    piece = torch.zeros(height, width, dtype=torch.long)
+    slab = torch.zeros(height, width, dtype=torch.long)
+    for n, (v0, v1, u0, u1) in zip(seen, rects[seen].tolist()):
         d = dirs[v0:v1, u0:u1]
-        if yaw[n] != 0.0:
-            cos, sin = math.cos(yaw[n]), math.sin(yaw[n])
-            o, d = _rotate_y_inv(o, cos, sin), _rotate_y_inv(d, cos, sin)
-        t, ax = _slab(o, d, half[n])
-        closer = t < t_box[v0:v1, u0:u1]
-        t_box[v0:v1, u0:u1] = torch.where(closer, t, t_box[v0:v1, u0:u1])
-        box[v0:v1, u0:u1] = torch.where(closer, int(n), box[v0:v1, u0:u1])
-        axis[v0:v1, u0:u1] = torch.where(closer, ax, axis[v0:v1, u0:u1])
+        t, k = _slabs(origins[n], d if pieces.yaw[n] == 0.0 else d @ rotation[n], pieces.slabs[n])
+        nearest, closer = t_box[v0:v1, u0:u1], t < t_box[v0:v1, u0:u1]
+        torch.minimum(nearest, t, out=nearest)
+        piece[v0:v1, u0:u1].masked_fill_(closer, n)
+        slab[v0:v1, u0:u1].copy_(torch.where(closer, k, slab[v0:v1, u0:u1]))
 
-    dirs, t_box, box, axis = dirs.reshape(-1, 3), t_box.reshape(-1), box.reshape(-1), axis.reshape(-1)
+    dirs, t_box, piece, slab = dirs.reshape(-1, 3), t_box.reshape(-1), piece.reshape(-1), slab.reshape(-1)
     inf = torch.full_like(t_box, math.inf)
     t_road = torch.where(dirs[:, 1] > 0, (world.road_y - origin[1]) / dirs[:, 1], inf)
     t_sky = torch.where(dirs[:, 2] > 0, (world.sky_z - origin[2]) / dirs[:, 2], inf)
     depth, kind = torch.stack([t_road, t_sky, t_box]).min(0)
     if not torch.isfinite(depth).all():
         raise RuntimeError("a camera ray left the world (camera yaw too large for the sky plane?)")
-    axis = torch.where(kind == ROAD, 1, torch.where(kind == SKY, 2, axis))
-    hits = _Hits(depth=depth, kind=kind, box=box, axis=axis, point=origin + depth[:, None] * dirs)
+    planes = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # road, sky
+    normal = torch.where((kind == BOX)[:, None], pieces.normals[piece, slab], planes[kind.clamp(max=SKY)])
+    normal = torch.where((normal * dirs).sum(1, keepdim=True) > 0, -normal, normal)  # outward: against the ray
+    point = origin + depth[:, None] * dirs
+    hits = _Hits(depth, kind, box=pieces.owner[piece], part=pieces.part[piece], normal=normal, point=point)
     return hits, dirs, torch.tensor(poses, dtype=torch.float32)
 
 
@@ -547,23 +748,31 @@ def _facade(c: _Coords, colour: torch.Tensor, offset: torch.Tensor, road_y: floa
     return torch.lerp(plaster, glass, window[:, None])
 
 
-def _car(c: _Coords, axis: torch.Tensor, front: torch.Tensor, half: torch.Tensor, colour: torch.Tensor) -> torch.Tensor:
-    """Car body in its own frame: textured paint with a stripe; homogeneous glass, tyres and lights."""
-    hx, hy, hz = half.unbind(-1)
-    along = torch.where(axis == 0, hz, hx)  # half length of the face along s
-    f = (c.r + hy) / (2 * hy)  # 0 at the roof, 1 at the bottom (side, front and back faces)
-    ff = c.fr / (2 * hy)
+def _car(
+    c: _Coords, part: torch.Tensor, normal: torch.Tensor, axis: torch.Tensor, trim: torch.Tensor, half: torch.Tensor,
+    colour: torch.Tensor,
+) -> torch.Tensor:
+    """Colour [P,3] of car hits (coords, part [P], normal [P,3] and texture axis [P] in the car's frame, the
+    car's trim [P,4], half extents [P,3], paint [P,3]): paint with noise and a stripe on the body and the roof,
+    lamps on the body's front and back faces, dark glass on the cabin's other faces below a painted roof rail
+    (with a painted pillar on the sides), dark tyres."""
+    belt, sill, pillar, lamp = trim.unbind(-1)
+    upright = axis != 1  # r = y on these faces
+    body = part == _BODY
     paint = colour * (1 + 0.45 * c.noise(0.6, 5, seed=7))[:, None]
-    paint = _mix(paint, (0.95, 0.95, 0.92), 0.7 * _interval(f, 0.56, 0.62, ff))
-    glass = _interval(f, -1.0, 0.40, ff) * _interval(c.s, -0.78 * along, 0.78 * along, c.fs)
-    tyres = _interval(f, 0.82, 2.0, ff)
-    lamps = _interval(c.s, -0.92 * along, 0.92 * along, c.fs) - _interval(c.s, -0.55 * along, 0.55 * along, c.fs)
-    light = _interval(f, 0.48, 0.60, ff) * lamps
-    light_colour = torch.where(front[:, None], torch.tensor([1.0, 0.95, 0.75]), torch.tensor([0.85, 0.06, 0.05]))
-    side = axis != 1
-    out = _mix(paint, (0.07, 0.09, 0.12), glass * side)
-    out = _mix(out, (0.06, 0.06, 0.06), tyres * side)
-    return torch.lerp(out, light_colour, (light * (axis == 2))[:, None])
+    f = (c.r - belt) / (sill - belt)  # 0 at the belt line, 1 at the sill
+    out = _mix(paint, (0.95, 0.95, 0.92), 0.7 * _interval(f, 0.25, 0.35, c.fr / (sill - belt)) * (body & upright))
+    post = _interval(c.s, pillar - 0.07, pillar + 0.07, c.fs) * (axis == 0)
+    rail = _interval(c.r, -half[:, 1], -half[:, 1] + 0.08, c.fr)
+    glass = ((part == _CABIN) & upright) * (1 - post) * (1 - rail)
+    out = _mix(out, (0.07, 0.09, 0.12), glass)
+    out = _mix(out, (0.06, 0.06, 0.06), (part > _CABIN).float())
+    hx = half[:, 0]
+    lamps = _interval(c.s, -0.92 * hx, 0.92 * hx, c.fs) - _interval(c.s, -0.55 * hx, 0.55 * hx, c.fs)
+    light = _interval(c.r, lamp, lamp + 0.12, c.fr) * lamps * (body & (normal[:, 2].abs() > 0.99))
+    front = normal[:, 2:] > 0
+    light_colour = torch.where(front, torch.tensor([1.0, 0.95, 0.75]), torch.tensor([0.85, 0.06, 0.05]))
+    return torch.lerp(out, light_colour, light[:, None])
 
 
 def _shade(
@@ -573,7 +782,7 @@ def _shade(
     P = dirs.shape[0]
     S = world.static_centre.shape[0]
     # surface frame: world for static surfaces, the car's own frame for cars
-    X, d = hits.point.clone(), dirs.clone()
+    X, d, n = hits.point.clone(), dirs.clone(), hits.normal.clone()
     du = (cam_to_world[:3, 0] / K[0, 0]).expand(P, 3).clone()
     dv = (cam_to_world[:3, 1] / K[1, 1]).expand(P, 3).clone()
     car = torch.nonzero((hits.kind == BOX) & (hits.box >= S))[:, 0]
@@ -582,14 +791,16 @@ def _shade(
         pose = car_poses[car_id]
         cos, sin = pose[:, 0, 0], pose[:, 0, 2]
         X[car] = _rotate_y_inv(X[car] - pose[:, :3, 3], cos, sin)
-        for vec in (d, du, dv):
+        for vec in (d, du, dv, n):
             vec[car] = _rotate_y_inv(vec[car], cos, sin)
-    # ray differentials on the plane of the hit face (normal along `axis`): dX = t (d' - d d'_k / d_k)
-    k = hits.axis[:, None]
-    d_k = d.gather(1, k)
-    dXu = hits.depth[:, None] * (du - d * du.gather(1, k) / d_k)
-    dXv = hits.depth[:, None] * (dv - d * dv.gather(1, k) / d_k)
-    tangent = _TANGENTS[hits.axis]
+    # ray differentials on the plane of the hit face (normal n): dX = t (d' - d (n.d') / (n.d))
+    n_d = (n * d).sum(1, keepdim=True)
+    dXu = hits.depth[:, None] * (du - d * (n * du).sum(1, keepdim=True) / n_d)
+    dXv = hits.depth[:, None] * (dv - d * (n * dv).sum(1, keepdim=True) / n_d)
+    # texture axes (s, r): (x, z) on faces within 25 degrees of horizontal, else those of the upright plane
+    # (x = const or z = const) the face is nearest to, so that r = y
+    axis = torch.where(n[:, 1].abs() > 0.9, 1, torch.where(n[:, 2].abs() > n[:, 0].abs(), 2, 0))
+    tangent = _TANGENTS[axis]
     s, r = X.gather(1, tangent).unbind(1)
     fs, fr = (dXu.gather(1, tangent).abs() + dXv.gather(1, tangent).abs()).unbind(1)
     coords = _Coords(s, r, fs, fr)
@@ -602,12 +813,12 @@ def _shade(
     i = torch.nonzero(hits.kind == SKY)[:, 0]
     rgb[i] = _sky(coords[i], world.road_y, world.sky_z - float(cam_to_world[2, 3]))
     i = torch.nonzero(material == SIDEWALK)[:, 0]
-    rgb[i] = _sidewalk(coords[i], hits.axis[i])
+    rgb[i] = _sidewalk(coords[i], axis[i])
     i = torch.nonzero(material == FACADE)[:, 0]
     rgb[i] = _facade(coords[i], world.static_colour[static[i]], world.static_offset[static[i]], world.road_y)
     if car.numel():
-        front = d[car].gather(1, hits.axis[car][:, None])[:, 0] < 0
-        rgb[car] = _car(coords[car], hits.axis[car], front, world.car_half[car_id], world.car_colour[car_id])
+        surface = (hits.part[car], n[car], axis[car])
+        rgb[car] = _car(coords[car], *surface, world.car_trim[car_id], world.car_half[car_id], world.car_colour[car_id])
     return rgb.clamp(0.0, 1.0)
 
 
@@ -691,8 +902,9 @@ def render_sequence(num_frames: int, height: int, width: int, seed: int = 0, **o
         raise ValueError(f"need num_frames >= 1 and at least 2x2 pixels, got {num_frames} frames of {height}x{width}")
     opt = _options(options)
     rng = np.random.default_rng(seed)
+    shapes = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
     cam = _camera_trajectory(num_frames, opt, rng)
-    world = _build_world(num_frames, cam, opt, rng)
+    world = _build_world(num_frames, cam, opt, rng, shapes)
     K = kitti_intrinsics(height, width)
     cam_to_world = torch.tensor(cam, dtype=torch.float32)
     M = world.car_half.shape[0]
@@ -731,10 +943,40 @@ def render_sequence(num_frames: int, height: int, width: int, seed: int = 0, **o
         moving={m + 1: bool(world.car_moving[m]) for m in range(M)},
         object_poses=torch.tensor(world.car_poses, dtype=torch.float32),
         object_sizes=2 * world.car_half,
+        object_parts=world.car_slabs,
         flow=torch.stack(flows) if flows else torch.zeros(0, 2, height, width),
         flow_valid=torch.stack(flow_valid) if flows else torch.zeros(0, 1, height, width, dtype=torch.bool),
         residual=torch.stack(residuals) if residuals else torch.zeros(0, 3, height, width),
     )
+
+
+def box_alone_iou(instance: torch.Tensor, boxes: torch.Tensor, box_ids: torch.Tensor) -> torch.Tensor:
+    """IoU [N] of the "box alone" segmentation (every pixel of the half-open box) against the mask of the
+    box's car: instance [H,W] (car ids), boxes [N,4] (x1, y1, x2, y2), box_ids [N]."""
+    H, W = instance.shape
+    v, u = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    x1, y1, x2, y2 = boxes[:, :, None, None].unbind(1)
+    inside = (u >= x1) & (u < x2) & (v >= y1) & (v < y2)  # [N,H,W]
+    mask = instance == box_ids[:, None, None]
+    return (inside & mask).sum((1, 2)) / (inside | mask).sum((1, 2)).clamp(min=1)
+
+
+def box_fill(seq: SyntheticSequence, max_margin: float = 0.1, seed: int = 0) -> dict:
+    """Mean box-alone IoU over the moving cars' boxes of every frame: `tight` for the tight boxes (visible
+    pixels / box area), `margin` for the boxes widened by the paper's random margin of up to `max_margin`
+    (`boxes.add_random_margin`, drawn from a torch generator seeded with `seed`), and the number of `boxes`
+    (the means are nan without any)."""
+    H, W = seq.images.shape[-2:]
+    generator = torch.Generator().manual_seed(seed)
+    tight, margin = [], []
+    for instance, boxes, ids in zip(seq.instance_masks[:, 0], seq.boxes, seq.box_ids):
+        moving = torch.tensor([seq.moving[int(i)] for i in ids], dtype=torch.bool)
+        boxes, ids = boxes[moving], ids[moving]
+        tight.append(box_alone_iou(instance, boxes, ids))
+        wide = add_random_margin(boxes, max_margin, W, H, generator=generator) if len(boxes) else boxes
+        margin.append(box_alone_iou(instance, wide, ids))
+    tight, margin = torch.cat(tight), torch.cat(margin)
+    return {"tight": float(tight.mean()), "margin": float(margin.mean()), "boxes": len(tight)}
 
 
 def write_sequence(seq_dir: Path, seq: SyntheticSequence, gt_dtype: str = "float32") -> None:
