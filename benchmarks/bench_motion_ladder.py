@@ -38,6 +38,7 @@ from dacsac_lite.data import format as fmt
 from dacsac_lite.data.synthetic import write_dataset
 from dacsac_lite.objective import objective
 from dacsac_lite.pipeline import gt_residual_overrides, oracle_overrides
+from dacsac_lite.train.checkpoint import save_checkpoint
 from dacsac_lite.train.config import load_config
 from dacsac_lite.train.phases import apply_phase, get_phase
 from dacsac_lite.train.trainer import Trainer
@@ -86,9 +87,10 @@ def supervised(cfg, steps: int, every: int) -> list[dict]:
     while step <= steps:
         for batch in trainer._epoch_batches(3):
             if step % every == 0:
-                metrics = validate(model, trainer.validation_batches(), oracle=cfg.train.oracle)
+                metrics = validate(model, trainer.validation_batches(), oracle=cfg.train.oracle, options=cfg.loss)
                 records.append({"global_step": step, "time": round(time.perf_counter() - start, 1), **metrics})
             if step == steps:
+                save_checkpoint(Path(cfg.train.out_dir) / "last.pt", cfg, model)
                 return records
             batch = to_device(batch, trainer.device)
             truth = gt_residual_overrides(batch["gt_residual"])
@@ -102,8 +104,11 @@ def supervised(cfg, steps: int, every: int) -> list[dict]:
     return records
 
 
-def run(rung: int, name: str, motion: dict[int, int], every: int, overrides: list[str], root: Path, out: Path) -> dict:
-    """Train rung `rung` and return its validation records (every `every` steps) and its speed."""
+def run(
+    rung: int, name: str, motion: dict[int, int], every: int, overrides: list[str], root: Path, out: Path,
+    init: Path | None = None,
+) -> dict:
+    """Train rung `rung` (from the weights in `init`, if given) and return its validation records and speed."""
     run_dir = out / name
     cfg = rung_config(rung if rung else 1, root, run_dir, motion, every, overrides)
     steps = sum(motion.values())
@@ -111,7 +116,7 @@ def run(rung: int, name: str, motion: dict[int, int], every: int, overrides: lis
     if rung == 0:
         records = supervised(cfg, steps, every)
     else:
-        Trainer(cfg).fit()
+        Trainer(cfg, init=init).fit()
         log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
         records = [r for r in log if r["kind"] == "val"]
     wall = time.perf_counter() - start
@@ -119,9 +124,14 @@ def run(rung: int, name: str, motion: dict[int, int], every: int, overrides: lis
             "s_per_step": round(wall / max(steps, 1), 3), "records": records}
 
 
-def descent_cosine(trainer: Trainer, weights: dict, options, a: float = 0.0) -> float:
-    """Mean cosine, over moving pixels, between the objective's descent direction at `a` x the true field and the truth."""
-    total, count = 0.0, 0
+def descent_cosine(trainer: Trainer, weights: dict, options, a: float = 0.0) -> tuple[float, float]:
+    """How well the objective's descent direction at `a` x the true field points to the truth on moving cars.
+
+    Returns (mean over moving pixels of the cosine between -gradient and the true vector, mean over moving
+    cars of the cosine between -gradient summed over the car and its mean true motion: the direction a
+    rigid motion of the car would take).
+    """
+    pixel, n_pixel, car, n_car = 0.0, 0, 0.0, 0
     for batch in trainer.validation_batches():
         truth = gt_residual_overrides(batch["gt_residual"])
         field = {k: (a * v).requires_grad_() for k, v in truth.items()}
@@ -130,10 +140,16 @@ def descent_cosine(trainer: Trainer, weights: dict, options, a: float = 0.0) -> 
         loss, _ = objective(out, batch, weights, options)
         grads = torch.autograd.grad(loss, list(field.values()))
         for (s_, t), g in zip(truth, grads):
-            moving = batch["gt_moving"][:, t, 0]
+            moving, ids = batch["gt_moving"][:, t, 0], batch["gt_instance"][:, t, 0]
             cos = torch.nn.functional.cosine_similarity(-g, truth[(s_, t)], dim=1, eps=1e-12)[moving]
-            total, count = total + float(cos.sum()), count + int(cos.numel())
-    return total / max(count, 1)
+            pixel, n_pixel = pixel + float(cos.sum()), n_pixel + int(cos.numel())
+            for b in range(len(ids)):
+                for k in torch.unique(ids[b][moving[b]]):
+                    m = ids[b] == k
+                    down, true = -g[b][:, m].sum(1), truth[(s_, t)][b][:, m].mean(1)
+                    car += float(torch.nn.functional.cosine_similarity(down, true, dim=0, eps=1e-12))
+                    n_car += 1
+    return pixel / max(n_pixel, 1), car / max(n_car, 1)
 
 
 @torch.no_grad()
@@ -161,7 +177,7 @@ def profile(root: Path, overrides: list[str], scales=(0.0, 0.25, 0.5, 0.75, 1.0,
                 sums[k] = sums.get(k, 0.0) + float(v) / len(batches)
         table[a] = {**sums, "total": sum(v for k, v in sums.items() if k not in ("s", "h"))}
         with torch.enable_grad():
-            table[a]["descent_cos"] = descent_cosine(trainer, weights_here, cfg.loss, a)
+            table[a]["cos_pixel"], table[a]["cos_car"] = descent_cosine(trainer, weights_here, cfg.loss, a)
     return table
 
 
@@ -184,7 +200,9 @@ def main() -> None:
     parser.add_argument("--phase2-steps", type=int, default=0, help="steps of phase 2 before phase 3")
     parser.add_argument("--every", type=int, default=50, help="steps between validations")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)")
+    parser.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights (e.g. a phase-2 run)")
     parser.add_argument("--data", type=Path, default=Path("out/ladder_data"))
+    parser.add_argument("--streets", type=int, default=24, help="training streets")
     parser.add_argument("--out", type=Path, default=Path("runs/ladder"))
     parser.add_argument("--quick", action="store_true", help="smoke run: rung 1, 4 steps, tiny data")
     parser.add_argument("--profile", action="store_true", help="no training: the objective from no motion to the truth")
@@ -194,7 +212,7 @@ def main() -> None:
         args.steps, args.every, args.data, args.name = 4, 2, args.out / "quick_data", args.name or "quick"
         write_ladder_data(args.data, train=1, val=1, frames=4)
     else:
-        write_ladder_data(args.data)
+        write_ladder_data(args.data, train=args.streets)
     name = args.name or f"rung{args.rung}"
     if args.profile:
         table = profile(args.data, args.set)
@@ -205,7 +223,7 @@ def main() -> None:
             print(f"  {a:4.2f} " + "  ".join(f"{row[k]:7.4f}" for k in keys))
         return
     motion = {p: n for p, n in ((2, args.phase2_steps), (3, args.steps)) if n > 0}
-    result = run(args.rung, name, motion, args.every, args.set, args.data, args.out)
+    result = run(args.rung, name, motion, args.every, args.set, args.data, args.out, args.init)
     print_table(result)
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1))

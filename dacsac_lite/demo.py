@@ -10,7 +10,8 @@ With the ground-truth depth, pose and residual motion of a frame pair (target t,
 Then (`train_demo`) the networks learn all this without ground truth: a second synthetic dataset at the
 CPU preset's resolution (`configs/synthetic.yaml`), the three training phases of Table 1, an evaluation
 on its validation sequences (`DIR/metrics.json`: depth AbsRel against a constant depth under the same
-median scaling, motion-segmentation IoU), `DIR/report.png` (inputs, depth, residual motion and CSAC
+median scaling; residual-motion EPE on the moving cars and its ratio to a zero field's; moving-car IoU of
+the CSAC inliers next to the box-alone, Otsu-foreground and true-field baselines, `train.validation`), `DIR/report.png` (inputs, depth, residual motion and CSAC
 inliers next to the ground truth) and `DIR/checkpoint.pt` (weights; the full run is in `DIR/train/`).
 """
 
@@ -159,18 +160,22 @@ def train_demo(
     trainer = Trainer(cfg)
     trainer.fit()
     model = trainer.model
-    metrics = validate(model, evenly_spaced_batches(trainer.val_set, 0, cfg.train.batch_size))
+    metrics = validate(model, evenly_spaced_batches(trainer.val_set, 0, cfg.train.batch_size), options=cfg.loss)
     shown = max(range(len(trainer.val_set)), key=lambda i: int(trainer.val_set[i]["gt_moving"][cfg.data.snippet_length // 2].sum()))
     snippet = next(iter(evenly_spaced_batches(torch.utils.data.Subset(trainer.val_set, [shown]), 0, 1)))
-    plot_report(predict_snippet(model, snippet), "after the three phases (validation snippet)", out / "report.png")
+    plot_report(predict_snippet(model, snippet, options=cfg.loss), "after the three phases (validation snippet)",
+                out / "report.png")
     save_checkpoint(out / "checkpoint.pt", cfg, model)
     metrics.update(steps=trainer.progress["global_step"], wall_time_s=round(time.perf_counter() - start, 1))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     print("after phases 1-3, validation sequences:")
     print(f"  depth AbsRel {metrics['abs_rel']:.3f} (objects {metrics['abs_rel_obj']:.3f}); "
           f"constant depth {metrics['abs_rel_constant']:.3f}")
-    iou = metrics["motion_iou"]
-    print(f"  motion segmentation IoU {'n/a' if math.isnan(iou) else f'{iou:.3f}'}; {metrics['steps']} steps, {metrics['wall_time_s']:.0f} s")
+    m = {k: ("n/a" if math.isnan(v) else f"{v:.3f}") for k, v in metrics.items() if k.startswith("motion_")}
+    print(f"  residual motion on the moving cars: EPE {m['motion_epe']} m, {m['motion_epe_ratio']} x a zero field's; "
+          f"cosine {m['motion_cosine']}")
+    print(f"  moving-car IoU {m['motion_iou']} (box alone {m['motion_iou_box']}, Otsu foreground {m['motion_iou_otsu']}, "
+          f"CSAC on the true field {m['motion_iou_true']}); {metrics['steps']} steps, {metrics['wall_time_s']:.0f} s")
     print(f"wrote {out / 'metrics.json'}, {out / 'report.png'}, {out / 'checkpoint.pt'}")
     return metrics
 

@@ -58,7 +58,9 @@ class LossOptions:
     - `motion_normalization`: "none" (L_ms and L_mp on the field in depth units) or "translation" (both on
       the field divided by the RMS of the pair's total translation `t + t_res`, Li et al. 2020's
       `normalize_motion_map`: scale-free, in units of the camera's motion);
-    - `csac_relative_floor`: Eq. 3's per-axis denominator at least this fraction of |v_h| (`csac.relative_l1`).
+    - `csac_relative_floor`: Eq. 3's per-axis denominator at least this fraction of |v_h| (`csac.relative_l1`);
+    - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
+      steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
 
     gammas: list[float] = field(default_factory=lambda: list(PAPER_GAMMAS))
@@ -74,6 +76,7 @@ class LossOptions:
     ssim_window: int = SSIM_WINDOW
     photometric_blur: list[float] = field(default_factory=list)
     motion_normalization: str = "none"
+    ramp_steps: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_loss_options(self)
@@ -101,8 +104,16 @@ def check_loss_options(o: LossOptions) -> None:
         raise ValueError(f"loss.photometric_blur must list positive standard deviations (pixels), got {o.photometric_blur}")
     if o.motion_normalization not in MOTION_NORMALIZATIONS:
         raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")
+    bad = {k: n for k, n in o.ramp_steps.items() if k not in LOSS_KEYS or not isinstance(n, int) or n < 0}
+    if bad:
+        raise ValueError(f"loss.ramp_steps must map loss keys {LOSS_KEYS} to step counts >= 0, got {bad}")
     if o.csac_hypotheses is not None and not (isinstance(o.csac_hypotheses, int) and o.csac_hypotheses >= 1):
         raise ValueError(f"loss.csac_hypotheses must be null (every vector) or an int >= 1, got {o.csac_hypotheses!r}")
+
+
+def ramped_weights(weights: Mapping[str, float], ramp_steps: Mapping[str, int], step: int) -> dict[str, float]:
+    """The weights at step `step` (0-based) of a phase: `w * min(1, (step + 1) / n)` for the keys ramped over n steps."""
+    return {k: w * min(1.0, (step + 1) / ramp_steps[k]) if ramp_steps.get(k, 0) > 0 else w for k, w in weights.items()}
 
 
 def _check_weights(weights: Mapping[str, float]) -> dict[str, float]:

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn as nn
 
+from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
 from dacsac_lite.nets import DepthNet, MotionNet
@@ -194,7 +195,9 @@ class DacsacModel(nn.Module):
     forward warp. `inconsistency_threshold`: D_diff below which a pixel counts as consistent (`consistent`).
     `inverse_consistent_ego` (default True; a departure from the paper, see `_poses`): the two calls
     `ego(I1, D1, I2, D2)` and `ego(I2, D2, I1, D1)` are combined into one motion and its exact inverse;
-    False runs them independently, as the paper's footnote does.
+    False runs them independently, as the paper's footnote does. `residual_in_boxes` (default False, the
+    paper's dense field; a departure when True): the predicted residual field is zero outside the target's
+    detection boxes (`batch["boxes"]`, the prior CSAC already takes), so no motion is spent on static pixels.
     """
 
     def __init__(
@@ -207,6 +210,7 @@ class DacsacModel(nn.Module):
         splat_upscale: int = DEFAULT_SPLAT_UPSCALE,
         inconsistency_threshold: float = INCONSISTENCY_THRESHOLD,
         inverse_consistent_ego: bool = True,
+        residual_in_boxes: bool = False,
     ) -> None:
         super().__init__()
         if not height_prior > 0:
@@ -221,6 +225,7 @@ class DacsacModel(nn.Module):
         self.splat_upscale = splat_upscale
         self.inconsistency_threshold = inconsistency_threshold
         self.inverse_consistent_ego = inverse_consistent_ego
+        self.residual_in_boxes = residual_in_boxes
 
     def forward(
         self,
@@ -254,6 +259,10 @@ class DacsacModel(nn.Module):
 
         ego = forward_warp(I1, D1, T_12, KP, upscale=self.splat_upscale)  # stage 1, Eq. 1
         residual, res_maps = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B)
+        if self.residual_in_boxes and residual_enabled and "residual" not in overrides:
+            if "boxes" not in batch:
+                raise KeyError("this model keeps its residual field inside the boxes (residual_in_boxes): give batch['boxes']")
+            residual = residual * boxes_to_mask([batch["boxes"][b][t] for t in tgt for b in range(B)], H, W)
         final = inverse_warp(I1, D2, T_21, KP, residual=residual, src_depth=D1)  # Eq. 2
         inconsistency = geometric_inconsistency(final.computed_depth, final.projected_depth)
         consistent = inconsistency_mask(inconsistency, self.inconsistency_threshold)

@@ -8,6 +8,7 @@ import torch
 from dacsac_lite.data.boxes import (
     add_random_margin,
     boxes_from_instance_mask,
+    boxes_to_mask,
     clip_boxes,
     crop_boxes,
     flip_boxes,
@@ -148,3 +149,11 @@ def test_malformed_detections_name_the_file(tmp_path, name, text):
 def test_missing_detections_name_the_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="nothere.json"):
         read_detections(tmp_path / "nothere.json")
+
+
+def test_boxes_to_mask_is_half_open_per_image():
+    mask = boxes_to_mask([torch.tensor([[1.0, 0.0, 3.0, 2.0], [2.5, 1.5, 4.0, 3.0]]), torch.zeros(0, 4)], 3, 4)
+    want = torch.zeros(2, 1, 3, 4, dtype=torch.bool)
+    want[0, 0, 0:2, 1:3] = True  # columns 1, 2 and rows 0, 1
+    want[0, 0, 2, 3] = True  # the second box holds only pixel (u, v) = (3, 2): 2.5 <= u < 4, 1.5 <= v < 3
+    assert torch.equal(mask, want)

@@ -51,3 +51,32 @@ def test_phase1_has_no_motion_iou_and_the_segmentation_pair(dataset):
     assert "motion_iou" not in metrics and math.isfinite(metrics["abs_rel"])
     assert segmentation_pair(3) == (2, 1) and segmentation_pair(2) == (0, 1)
     assert len(list(evenly_spaced_batches(dataset, 1, 1))) == 1 and len(dataset) == 2
+
+
+class ZeroFieldModel(TruthModel):
+    """True depth and poses, residual field exactly zero."""
+
+    def forward(self, batch, residual_enabled=True, overrides=None):
+        overrides = {"depth": batch["gt_depth"], "pose": batch["gt_pose"]}
+        zero = {k: torch.zeros_like(v) for k, v in gt_residual_overrides(batch["gt_residual"]).items()}
+        return self.model(batch, residual_enabled=True, overrides={**overrides, "residual": zero}, pairs=[(2, 1), (1, 0)])
+
+
+@pytest.fixture(scope="module")
+def street(tmp_path_factory):
+    """Moving cars at the lite size, the boxes with the paper's random margin (seeded)."""
+    root = tmp_path_factory.mktemp("street")
+    write_dataset(root, num_sequences=1, num_frames=4, height=64, width=208, seed=5, progress=False)
+    return SequenceFolder(root, split="train", sequence_length=3, box_margin=0.1)
+
+
+def test_motion_metrics_of_the_true_and_of_a_zero_field(street):
+    true = validate(TruthModel(), evenly_spaced_batches(street, 0, 2))
+    zero = validate(ZeroFieldModel(), evenly_spaced_batches(street, 0, 2))
+    assert true["motion_epe"] == 0.0 and true["motion_epe_ratio"] == 0.0 and true["motion_cosine"] == pytest.approx(1.0)
+    assert true["motion_iou"] >= 0.9 and true["motion_iou"] == true["motion_iou_true"]
+    assert zero["motion_iou"] == 0.0 and zero["motion_epe_ratio"] == 1.0  # every box shows no motion
+    assert zero["motion_epe"] == pytest.approx(true["motion_epe_zero"])
+    for key in ("motion_iou_box", "motion_iou_otsu", "motion_iou_true"):  # the baselines do not depend on the field
+        assert zero[key] == pytest.approx(true[key])
+    assert true["motion_iou"] > true["motion_iou_box"] and true["motion_iou"] > true["motion_iou_otsu"]

@@ -98,6 +98,20 @@ def add_random_margin(
     return clip_boxes(boxes + sign * fraction * size, width, height)
 
 
+def boxes_to_mask(boxes: list[torch.Tensor], height: int, width: int) -> torch.Tensor:
+    """Pixels inside any box of their image: B tensors [N,4] -> bool [B,1,H,W] (half-open, DESIGN §2)."""
+    device = boxes[0].device if len(boxes) else "cpu"
+    u = torch.arange(width, device=device, dtype=torch.float32)
+    v = torch.arange(height, device=device, dtype=torch.float32)
+    masks = []
+    for bx in boxes:
+        bx = bx.reshape(-1, 4).float()
+        inside_u = (u >= bx[:, 0, None]) & (u < bx[:, 2, None])  # [N,W]
+        inside_v = (v >= bx[:, 1, None]) & (v < bx[:, 3, None])  # [N,H]
+        masks.append((inside_v[:, :, None] & inside_u[:, None, :]).any(0))
+    return torch.stack(masks)[:, None] if masks else torch.zeros(0, 1, height, width, dtype=torch.bool)
+
+
 def boxes_from_instance_mask(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Tight boxes of every instance of an id mask [H,W] (0 = no object) -> (boxes [N,4], ids [N])."""
     if not isinstance(mask, torch.Tensor) or mask.dim() != 2:

@@ -55,6 +55,7 @@ class ModelConfig:
     learn_height_prior: bool = True  # the height prior is a parameter trained with DepthNet
     splat_upscale: int = DEFAULT_SPLAT_UPSCALE  # sub-pixel samples per side of the stage-1 forward warp
     inconsistency_threshold: float = INCONSISTENCY_THRESHOLD  # D_diff below which a pixel is consistent (L_mc's mask)
+    residual_in_boxes: bool = False  # residual field zero outside the detection boxes (a departure; paper: dense)
 
 
 @dataclass
@@ -260,7 +261,7 @@ def _digest(flat: dict[str, Any]) -> str:
 
 NOT_ARCHITECTURE = frozenset(
     {"model.imagenet_weights", "model.height_prior", "model.learn_height_prior", "model.splat_upscale",
-     "model.inconsistency_threshold"}
+     "model.inconsistency_threshold", "model.residual_in_boxes"}
 )  # model fields that do not change which weights a model has
 
 

@@ -19,6 +19,7 @@ from matplotlib.patches import Patch
 from dacsac_lite import viz
 from dacsac_lite.csac import motion_segmentation
 from dacsac_lite.eval.motionseg import MIN_MOTION, moving_object_ious
+from dacsac_lite.objective import LossOptions
 from dacsac_lite.pipeline import DacsacModel
 from dacsac_lite.train.validation import depth_scale, segmentation_pair, target_csac, to_device
 
@@ -41,15 +42,20 @@ class SnippetPrediction:
 
 
 @torch.no_grad()
-def predict_snippet(model: DacsacModel, batch: Mapping, residual_enabled: bool = True) -> SnippetPrediction:
-    """Run the model (eval mode) on a collated batch with ground truth and keep item 0 of the target frame."""
+def predict_snippet(
+    model: DacsacModel, batch: Mapping, residual_enabled: bool = True, options: LossOptions | None = None
+) -> SnippetPrediction:
+    """Run the model (eval mode) on a collated batch with ground truth and keep item 0 of the target frame.
+
+    `options`: the run's loss options, for CSAC's settings (paper defaults when None).
+    """
     was_training = {m: m.training for m in model.modules()}
     model.eval()
     try:
         batch = to_device(batch, next(model.parameters()).device)
         outputs = model(batch, residual_enabled=residual_enabled)
         scale = depth_scale(outputs, batch)
-        csac = target_csac(outputs, batch, scale)
+        csac = target_csac(outputs, batch, scale, options)
     finally:
         for m, mode in was_training.items():
             m.train(mode)

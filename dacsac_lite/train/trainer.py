@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 
 from dacsac_lite.data.folders import SequenceFolder, collate_snippets
 from dacsac_lite.nets import DepthNet, MotionNet
-from dacsac_lite.objective import LossOptions, objective
+from dacsac_lite.objective import LossOptions, objective, ramped_weights
 from dacsac_lite.pipeline import DacsacModel, oracle_overrides
 from dacsac_lite.train.checkpoint import check_config, load_checkpoint, load_model, save_checkpoint, set_rng_state
 from dacsac_lite.train.config import Config, from_dict, save_config
@@ -55,7 +55,7 @@ def build_model(cfg: Config) -> DacsacModel:
     return DacsacModel(
         depth, motion, preset=m.preset, height_prior=m.height_prior, learn_height_prior=m.learn_height_prior,
         splat_upscale=m.splat_upscale, inconsistency_threshold=m.inconsistency_threshold,
-        inverse_consistent_ego=m.inverse_consistent_ego,
+        inverse_consistent_ego=m.inverse_consistent_ego, residual_in_boxes=m.residual_in_boxes,
     )
 
 
@@ -198,7 +198,9 @@ class Trainer:
                     if max_steps is not None and self.progress["global_step"] >= max_steps:
                         self._save(optimizer, "last.pt")
                         return False
-                    loss = self.train_step(net, phase, params, optimizer, batch)
+                    step = self.progress["epoch"] * self.sampler.steps_per_epoch + self.progress["step"]
+                    weights = ramped_weights(phase.weights, self.cfg.loss.ramp_steps, step)
+                    loss = self.train_step(net, phase.with_weights(weights), params, optimizer, batch)
                     self.progress["step"] += 1
                     self.progress["global_step"] += 1
                     bar.update(1)
@@ -302,7 +304,7 @@ class Trainer:
             devices = [self.device.index or 0] if self.device.type == "cuda" else []
             with torch.random.fork_rng(devices=devices):
                 metrics = validate(self.model, self.validation_batches(), get_phase(index).residual_enabled,
-                                   oracle=self.cfg.train.oracle)
+                                   oracle=self.cfg.train.oracle, options=self.cfg.loss)
             self.last_metrics = {k: v for k, v in metrics.items() if not math.isnan(v)}
             self.log.write("val", phase=index, epoch=self.progress["epoch"], global_step=self.progress["global_step"], **metrics)
         barrier(self.dist)

@@ -39,7 +39,7 @@ from dacsac_lite.data.folders import collate_snippets
 from dacsac_lite.eval.depth import DepthProtocol, evaluate_depth, median_scale, no_crop
 from dacsac_lite.eval.motionseg import MIN_MOTION, MotionErrors, box_union, moving_object_ious
 from dacsac_lite.losses import photometric_error
-from dacsac_lite.objective import objective
+from dacsac_lite.objective import LossOptions, objective
 from dacsac_lite.pipeline import DacsacModel, PipelineOutput, oracle_overrides
 
 SYNTHETIC_PROTOCOL = DepthProtocol("synthetic", no_crop)
@@ -65,7 +65,9 @@ def segmentation_pair(num_frames: int) -> tuple[int, int]:
     return (t + 1, t) if t + 1 < num_frames else (t - 1, t)
 
 
-def target_csac(outputs: PipelineOutput, batch: Mapping, scale: torch.Tensor | None = None) -> CSACResult:
+def target_csac(
+    outputs: PipelineOutput, batch: Mapping, scale: torch.Tensor | None = None, options: LossOptions | None = None
+) -> CSACResult:
     """CSAC (Algorithm 1) on the residual field of the target's segmentation pair, inside the target's boxes.
 
     `scale` [B] multiplies field and depth (e.g. the median scale to metres; CSAC's Eq. 3 and 5 are scale-free,
@@ -75,13 +77,18 @@ def target_csac(outputs: PipelineOutput, batch: Mapping, scale: torch.Tensor | N
     residual, depth = outputs.pair(source, target).residual.float(), outputs.depths[:, target].float()
     if scale is not None:
         residual, depth = residual * scale.view(-1, 1, 1, 1), depth * scale.view(-1, 1, 1, 1)
-    return csac_at(residual, depth, [b[target] for b in batch["boxes"]])
+    return csac_at(residual, depth, [b[target] for b in batch["boxes"]], options)
 
 
-def csac_at(residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor]) -> CSACResult:
-    """`csac_loss` with the validation's fixed hypothesis generator (repeatable numbers)."""
+def csac_at(
+    residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], options: LossOptions | None = None
+) -> CSACResult:
+    """`csac_loss` with the CSAC settings of `options` (the run's; paper defaults when None) and the validation's
+    fixed hypothesis generator (repeatable numbers)."""
+    o = options if options is not None else LossOptions()
     g = torch.Generator(residual.device).manual_seed(CSAC_SEED)
-    return csac_loss(residual, depth, boxes, generator=g)
+    return csac_loss(residual, depth, boxes, alpha=o.csac_alpha, beta=o.csac_beta, num_hypotheses=o.csac_hypotheses,
+                     generator=g, eps=o.csac_eps, relative_floor=o.csac_relative_floor)
 
 
 def depth_scale(outputs: PipelineOutput, batch: Mapping) -> torch.Tensor:
@@ -98,7 +105,8 @@ def depth_scale(outputs: PipelineOutput, batch: Mapping) -> torch.Tensor:
 class MotionValidation:
     """The motion metrics of the module docstring, accumulated batch by batch (`add`, then `summary`)."""
 
-    def __init__(self) -> None:
+    def __init__(self, options: LossOptions | None = None) -> None:
+        self.options = options
         self.errors = MotionErrors()
         self.ious: dict[str, list[np.ndarray]] = {"": [], "_box": [], "_otsu": [], "_true": []}
         self.photometric: dict[str, list[float]] = {"moving": [], "static": []}
@@ -112,13 +120,13 @@ class MotionValidation:
         moving = batch["gt_moving"][:, t, 0]
         residual = pair.residual.float() * scale.view(-1, 1, 1, 1)
         depth = outputs.depths[:, t].float() * scale.view(-1, 1, 1, 1)
-        predicted = csac_at(residual, depth, boxes)
+        predicted = csac_at(residual, depth, boxes, self.options)
         seg = motion_segmentation(predicted, min_motion=MIN_MOTION, boxes=boxes)
         if source == t + 1:
             gt = batch["gt_residual"][:, t].float()
             for p, g, m in zip(residual.cpu().numpy(), gt.cpu().numpy(), moving.cpu().numpy()):
                 self.errors.add(p, g, m)
-            true = motion_segmentation(csac_at(gt, depth, boxes), min_motion=MIN_MOTION, boxes=boxes)
+            true = motion_segmentation(csac_at(gt, depth, boxes, self.options), min_motion=MIN_MOTION, boxes=boxes)
         else:
             true = None
         H, W = moving.shape[-2:]
@@ -157,14 +165,15 @@ def evenly_spaced_batches(dataset: Dataset, count: int, batch_size: int, num_wor
 
 @torch.no_grad()
 def validate(
-    model: DacsacModel, batches: Iterable[Mapping], residual_enabled: bool = True, oracle: Sequence[str] = ()
+    model: DacsacModel, batches: Iterable[Mapping], residual_enabled: bool = True, oracle: Sequence[str] = (),
+    options: LossOptions | None = None,
 ) -> dict[str, float]:
     """Metrics of the module docstring over `batches` of collated validation snippets (model in eval mode).
 
     Returns `photometric` and, where the data has the ground truth for them, `abs_rel`, `abs_rel_obj`,
     `abs_rel_constant`, `a1` (depth) and, with the residual branch on, the motion metrics of `MotionValidation`
     (NaN when no moving object is in view). `oracle`: ground truths fed instead of predictions
-    (`pipeline.oracle_overrides`), as the run was trained. A snippet without ground-truth depth counts for the photometric loss only.
+    (`pipeline.oracle_overrides`), as the run was trained; `options`: the run's loss options (CSAC's settings). A snippet without ground-truth depth counts for the photometric loss only.
     """
     was_training = {m: m.training for m in model.modules()}
     model.eval()
@@ -182,7 +191,7 @@ def validate(
                 preds += list(outputs.depths[:, t, 0].float().cpu().numpy())
                 objs += list((batch["gt_instance"][:, t, 0] > 0).cpu().numpy()) if "gt_instance" in batch else []
             if residual_enabled and all(f"gt_{k}" in batch for k in ("depth", "moving", "instance", "residual")):
-                motion = motion or MotionValidation()
+                motion = motion or MotionValidation(options)
                 motion.add(outputs, batch)
     finally:
         for m, mode in was_training.items():

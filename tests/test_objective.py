@@ -1,0 +1,91 @@
+"""Tests of dacsac_lite.objective: the options inside the losses against hand values, and the weight ramp."""
+
+import pytest
+import torch
+
+from dacsac_lite.data.synthetic import render_sequence
+from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_loss, sample_at
+from dacsac_lite.objective import LossOptions, objective, ramped_weights
+from dacsac_lite.pipeline import DacsacModel
+
+
+@pytest.fixture(scope="module")
+def street():
+    """A pair (source 1, target 0) of synthetic frames with moving cars, true depth and poses: the batch and the output."""
+    seq = render_sequence(2, 48, 160, seed=3)
+    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
+    torch.manual_seed(0)
+    model = DacsacModel(preset="lite")
+    with torch.no_grad():
+        out = model(batch, overrides={"depth": seq.depth[None], "pose": seq.cam_to_world[None]}, pairs=[(1, 0)])
+    return batch, out
+
+
+def test_blurred_photometric_terms_are_averaged_with_the_full_resolution_term(street):
+    batch, out = street
+    pair = out.pair(1, 0)
+    mask = pair.valid & pair.ego_valid
+    options = LossOptions(photometric_blur=[2.0, 4.0])
+    _, terms = objective(out, batch, {"p": 1.0}, options)
+    by_hand = [photometric_loss(batch["images"][:, 0], pair.warped_image, mask, pair.inconsistency, None)]
+    for sigma in (2.0, 4.0):
+        source, target = blur(batch["images"][:, 1], sigma), blur(batch["images"][:, 0], sigma)
+        by_hand.append(photometric_loss(target, sample_at(source, pair.pixels), mask, pair.inconsistency, None))
+    assert torch.allclose(terms["p"], sum(by_hand) / 3, atol=1e-6)
+    _, plain = objective(out, batch, {"p": 1.0})
+    assert torch.allclose(plain["p"], by_hand[0], atol=1e-6)
+
+
+def test_l1_only_photometric_and_ssim_window(street):
+    batch, out = street
+    pair = out.pair(1, 0)
+    mask = pair.valid & pair.ego_valid
+    weight = 1.0 - pair.inconsistency
+    l1 = ((batch["images"][:, 0] - pair.warped_image).abs().mean(1, keepdim=True) * weight)[mask].sum() / mask.sum()
+    _, terms = objective(out, batch, {"p": 1.0}, LossOptions(gammas=[1.0, 0.0]))
+    assert torch.allclose(terms["p"], l1, atol=1e-6)
+    _, w3 = objective(out, batch, {"p": 1.0})
+    _, w7 = objective(out, batch, {"p": 1.0}, LossOptions(ssim_window=7))
+    assert not torch.allclose(w3["p"], w7["p"])
+
+
+def test_translation_normalisation_of_the_sparsity_term(street):
+    batch, out = street
+    pair = out.pair(1, 0)
+    field = torch.zeros_like(pair.residual)
+    field[:, 2, 10:20, 30:60] = 0.5
+    pair.residual = field
+    total = pair.T_2_to_1[:, :3, 3, None, None] + field
+    rms = (3 * total.square().mean()).sqrt()
+    _, terms = objective(out, batch, {"mp": 1.0}, LossOptions(motion_normalization="translation"))
+    assert torch.allclose(terms["mp"], motion_sparsity_loss(field / rms), atol=1e-6)
+    assert torch.allclose(normalize_motion(field, total), field / rms, atol=1e-6)
+    _, plain = objective(out, batch, {"mp": 1.0})
+    assert torch.allclose(plain["mp"], motion_sparsity_loss(field))
+
+
+def test_ramped_weights_grow_linearly_then_stay():
+    weights = {"p": 1.0, "mr": 0.2}
+    assert ramped_weights(weights, {"mr": 4}, 0) == {"p": 1.0, "mr": pytest.approx(0.05)}
+    assert ramped_weights(weights, {"mr": 4}, 1)["mr"] == pytest.approx(0.1)
+    assert ramped_weights(weights, {"mr": 4}, 3)["mr"] == pytest.approx(0.2)
+    assert ramped_weights(weights, {"mr": 4}, 100)["mr"] == pytest.approx(0.2)
+    assert ramped_weights(weights, {}, 0) == weights
+    with pytest.raises(ValueError, match="ramp_steps"):
+        LossOptions(ramp_steps={"photo": 10})
+
+
+def test_residual_in_boxes_zeroes_the_field_outside_the_boxes():
+    seq = render_sequence(2, 48, 160, seed=3)
+    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
+    torch.manual_seed(0)
+    model = DacsacModel(preset="lite", residual_in_boxes=True)
+    with torch.no_grad():
+        out = model(batch, pairs=[(1, 0)])
+    residual = out.pair(1, 0).residual[0]
+    inside = torch.zeros(48, 160, dtype=torch.bool)
+    for x1, y1, x2, y2 in seq.boxes[0].tolist():
+        inside[int(y1):int(y2), int(x1):int(x2)] = True  # the synthetic boxes are integer pixel bounds
+    assert (residual[:, ~inside] == 0).all() and (residual[:, inside] != 0).any()
+    with pytest.raises(KeyError, match="residual_in_boxes"):
+        model({"images": batch["images"], "K": batch["K"]}, pairs=[(1, 0)])
