@@ -36,12 +36,12 @@ import torch
 
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.synthetic import write_dataset
-from dacsac_lite.objective import objective
+from dacsac_lite.objective import objective, objective_profile
 from dacsac_lite.pipeline import gt_residual_overrides, oracle_overrides
 from dacsac_lite.train.checkpoint import save_checkpoint
 from dacsac_lite.train.config import load_config
 from dacsac_lite.train.phases import apply_phase, get_phase
-from dacsac_lite.train.trainer import Trainer
+from dacsac_lite.train.trainer import Trainer, phase_of
 from dacsac_lite.train.validation import to_device, validate
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "synthetic.yaml"
@@ -152,32 +152,21 @@ def descent_cosine(trainer: Trainer, weights: dict, options, a: float = 0.0) -> 
     return pixel / max(n_pixel, 1), car / max(n_car, 1)
 
 
-@torch.no_grad()
-def profile(root: Path, overrides: list[str], scales=(0.0, 0.25, 0.5, 0.75, 1.0, 1.25), phase: int = 3) -> dict:
-    """The objective along the line from no motion to the true field (and beyond), true depth and pose given.
-
-    For each `a` in `scales` the residual of the pairs (s+1, s) is `a` times the true field; the phase's
-    weighted terms are averaged over the validation snippets. An objective that rewards the true motion falls
-    from a = 0 to a = 1 (and rises after); one that does not cannot be learned by descent from a zero field.
-    """
+def profile(root: Path, overrides: list[str], phase: int = 3) -> dict:
+    """`objective.objective_profile` of phase `phase`'s weights, averaged over the validation snippets."""
     cfg = rung_config(1, root, Path("/tmp/ladder_profile"), {phase: 1}, 1, overrides)
     trainer = Trainer(cfg)
-    weights = get_phase(phase).with_weights(cfg.loss.weights.get(f"phase{phase}", {})).weights
-    table = {}
-    for a in scales:
-        sums: dict[str, float] = {}
-        batches = list(trainer.validation_batches())
-        for batch in batches:
-            truth = gt_residual_overrides(batch["gt_residual"])
-            overrides_ = {**oracle_overrides(batch, ["depth", "pose"]), "residual": {k: a * v for k, v in truth.items()}}
-            out = trainer.model(batch, overrides=overrides_, pairs=list(truth))
-            weights_here = {k: w for k, w in weights.items() if k != "mc"}  # L_mc needs both directions of a pair
-            _, terms = objective(out, batch, weights_here, cfg.loss)
+    weights = phase_of(cfg, phase).weights
+    batches = list(trainer.validation_batches())
+    table: dict[float, dict[str, float]] = {}
+    for batch in batches:
+        for a, terms in objective_profile(trainer.model, batch, weights, cfg.loss).items():
+            row = table.setdefault(a, {})
             for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + float(v) / len(batches)
-        table[a] = {**sums, "total": sum(v for k, v in sums.items() if k not in ("s", "h"))}
-        with torch.enable_grad():
-            table[a]["cos_pixel"], table[a]["cos_car"] = descent_cosine(trainer, weights_here, cfg.loss, a)
+                row[k] = row.get(k, 0.0) + v / len(batches)
+    for a, row in table.items():
+        row["total"] = sum(v for k, v in row.items() if k not in ("s", "h"))
+        row["cos_pixel"], row["cos_car"] = descent_cosine(trainer, {k: w for k, w in weights.items() if k != "mc"}, cfg.loss, a)
     return table
 
 

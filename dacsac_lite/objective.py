@@ -32,7 +32,7 @@ from dacsac_lite.losses import (
     sample_at,
     smoothness_loss,
 )
-from dacsac_lite.pipeline import PipelineOutput, _frames
+from dacsac_lite.pipeline import PipelineOutput, _frames, gt_residual_overrides, oracle_overrides
 
 LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
 MOTION_NORMALIZATIONS = ("none", "translation")
@@ -219,3 +219,28 @@ def objective(
     }
     terms = {k: weights[k] * terms_fn[k]() for k in LOSS_KEYS if k in weights}
     return sum(terms.values()), terms
+
+
+PROFILE_SCALES = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25)
+
+
+@torch.no_grad()
+def objective_profile(
+    model: torch.nn.Module, batch: Mapping, weights: Mapping[str, float], options: LossOptions | None = None,
+    scales: tuple[float, ...] = PROFILE_SCALES,
+) -> dict[float, dict[str, float]]:
+    """The weighted terms of Eq. 6 along the line from no object motion to the truth -> {a: {key: lambda_k L_k}}.
+
+    The batch needs the ground truth (`gt_depth`, `gt_pose`, `gt_residual`): depth and camera motion are the
+    truth, the residual field of the pairs (s+1, s) is `a` times the true field. An objective that rewards
+    the true motion falls from a = 0 to a = 1; one that rises cannot be learned by descent from a near-zero
+    field. L_mc is left out (it needs both directions of a pair; the truth is given for one).
+    """
+    truth = gt_residual_overrides(batch["gt_residual"])
+    given = oracle_overrides(batch, ["depth", "pose"])
+    weights = {k: w for k, w in weights.items() if k != "mc"}
+    profile = {}
+    for a in scales:
+        out = model(batch, overrides={**given, "residual": {k: a * v for k, v in truth.items()}}, pairs=list(truth))
+        profile[a] = {k: float(v) for k, v in objective(out, batch, weights, options)[1].items()}
+    return profile

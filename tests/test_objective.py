@@ -5,7 +5,7 @@ import torch
 
 from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_loss, sample_at
-from dacsac_lite.objective import LossOptions, objective, ramped_weights
+from dacsac_lite.objective import LossOptions, objective, objective_profile, ramped_weights
 from dacsac_lite.pipeline import DacsacModel
 
 
@@ -89,3 +89,13 @@ def test_residual_in_boxes_zeroes_the_field_outside_the_boxes():
     assert (residual[:, ~inside] == 0).all() and (residual[:, inside] != 0).any()
     with pytest.raises(KeyError, match="residual_in_boxes"):
         model({"images": batch["images"], "K": batch["K"]}, pairs=[(1, 0)])
+
+
+def test_objective_profile_runs_from_no_motion_to_the_truth():
+    seq = render_sequence(3, 48, 160, seed=3)
+    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes], "gt_depth": seq.depth[None],
+             "gt_pose": seq.cam_to_world[None], "gt_residual": seq.residual[None]}
+    profile = objective_profile(DacsacModel(preset="lite"), batch, {"p": 1.0, "mp": 1.0, "mc": 1.0}, scales=(0.0, 1.0))
+    assert list(profile) == [0.0, 1.0] and set(profile[0.0]) == {"p", "mp"}  # L_mc left out
+    assert profile[0.0]["mp"] == 0.0 and profile[1.0]["mp"] > 0  # a zero field is not sparse-penalised
+    assert profile[1.0]["p"] < profile[0.0]["p"]  # the true field aligns the moving cars

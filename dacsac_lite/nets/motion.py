@@ -160,6 +160,8 @@ class MotionNet(nn.Module):
     preset "paper" or "lite"; `dam_position` "last" | "every" | "none"; `shared_encoder=False` builds a
     second encoder for the residual mode (the paper's Table 2 ablation; DAM modules, if any, still give
     each mode its own block). `pretrained`: optional torchvision resnet18 checkpoint for the encoder(s).
+    `residual_scale`: the factor of the residual field's output (`raw * residual_scale * d_mean`), 0.01 as
+    the ego translation by default.
     """
 
     def __init__(
@@ -168,8 +170,12 @@ class MotionNet(nn.Module):
         dam_position: str = "last",
         shared_encoder: bool = True,
         pretrained: str | Path | None = None,
+        residual_scale: float = OUTPUT_SCALE,
     ) -> None:
         super().__init__()
+        if not residual_scale > 0:
+            raise ValueError(f"residual_scale must be positive, got {residual_scale}")
+        self.residual_scale = residual_scale
         if dam_position not in DAM_POSITIONS:
             raise ValueError(f"dam_position must be one of {sorted(DAM_POSITIONS)}, got {dam_position!r}")
         self.preset = get_preset(preset)
@@ -214,7 +220,7 @@ class MotionNet(nn.Module):
         """Residual translation field T^res [B,3,H,W] on the pixel grid of the inputs (§3.1, stage 2)."""
         x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
         raw = self.residual_decoder(self.encode(x, "res"))
-        return raw * (OUTPUT_SCALE * d_mean.view(-1, 1, 1, 1))
+        return raw * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
 
     def attention_maps(self, mode: str) -> dict[str, torch.Tensor]:
         """DAM attention maps [B,1,h,w] of the last call in `mode`, by encoder block name ("layer4.1", ...)."""

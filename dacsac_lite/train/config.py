@@ -51,6 +51,7 @@ class ModelConfig:
     shared_encoder: bool = True
     imagenet_weights: str | None = None  # torchvision-format ResNet18 state dict file, never downloaded
     inverse_consistent_ego: bool = True  # one motion and its inverse from both ego calls (`pipeline.inverse_consistent_poses`)
+    residual_scale: float = 0.01  # residual field = raw output x this x the pair's depth scale (`nets.motion`)
     height_prior: float = DEFAULT_HEIGHT_PRIOR  # initial object height of L_h (depth units)
     learn_height_prior: bool = True  # the height prior is a parameter trained with DepthNet
     splat_upscale: int = DEFAULT_SPLAT_UPSCALE  # sub-pixel samples per side of the stage-1 forward warp
@@ -138,6 +139,8 @@ def validate(cfg: Config) -> None:
     if not 0 <= d.box_margin <= 1:
         raise ValueError(f"data.box_margin must be in [0, 1], got {d.box_margin}")
     m = cfg.model
+    if not (m.residual_scale > 0 and m.residual_scale != float("inf")):
+        raise ValueError(f"model.residual_scale must be a positive finite number, got {m.residual_scale}")
     if not (m.height_prior > 0 and m.height_prior != float("inf")) or m.splat_upscale < 1 or not m.inconsistency_threshold > 0:
         raise ValueError(f"need model.height_prior > 0, model.splat_upscale >= 1, model.inconsistency_threshold > 0, got {m}")
     if not set(t.oracle) <= {"depth", "pose"} or len(set(t.oracle)) != len(t.oracle):
