@@ -15,14 +15,70 @@ Rungs 1-3 are `Trainer` runs of `configs/synthetic.yaml` (lite networks, 208x64,
 validation every `--every` steps on streets the model never saw (`train.validation`: EPE ratio, cosine,
 moving IoU with its baselines, L_p on moving / static pixels); the motion phases are `--phase2-steps` of
 phase 2 (no L_mr) then `--steps` of phase 3, as the paper's scheme orders them. Any config field changes with `--set` (e.g. an objective variant:
-`--set loss.photometric_ssim=false`), so every variant of the objective is one command.
+`--set loss.gammas=[1,0]`), so every variant of the objective is one command. The config is
+`configs/synthetic.yaml` (the paper's weights); `--recipe` adds the motion recipe of the table below.
 
-    python benchmarks/bench_motion_ladder.py --rung 1 --name paper                      # the paper's settings
-    python benchmarks/bench_motion_ladder.py --rung 1 --name l1 --set loss.gammas=[1,0]
-    python benchmarks/bench_motion_ladder.py --rung 3 --name demo --steps 50            # demo schedule
-    python benchmarks/bench_motion_ladder.py --quick                                    # smoke run
+    python benchmarks/bench_motion_ladder.py --rung 1 --steps 0 --phase2-steps 600 --name paper_p2
+    python benchmarks/bench_motion_ladder.py --rung 1 --recipe --phase2-steps 400 --steps 200 --name recipe
+    python benchmarks/bench_motion_ladder.py --rung 3 --phase2-steps 100 --steps 50 --name demo   # demo schedule
+    python benchmarks/bench_motion_ladder.py --profile [--recipe]                        # no training
+    python benchmarks/bench_motion_ladder.py --quick                                     # smoke run
 
 Writes benchmarks/results/ladder/<name>.json (config overrides, every validation record, s/step).
+`--profile` trains nothing: the objective along the line from no motion to the true field
+(`objective.objective_profile`) and how well its descent direction points at the truth.
+
+Measured (2-core CPU, two runs side by side, one torch thread each, about 1 s per phase-2 step; 24 training
+streets of seed 1, validation on 24 snippets of 4 streets of seed 7 with the 10 % random box margin; on
+these streets the box alone scores a moving IoU of 0.62, the Otsu foreground 0.63, CSAC on the true field
+0.79 with `csac_relative_floor` 0.3 and 0.70 without). Each row adds the changes it names as `--set`s;
+R = `--recipe` (phase 2: mp 0.17, g 30; `csac_relative_floor` 0.3; `residual_in_boxes`), with mp 0.17 and
+g 30 in phase 3 too in the rows that continue into phase 3.
+Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion phases:
+
+    variant (rung 1)                                        200                 400                 600
+    paper, phase 3 from a zero field (--steps 600)          1.70 -0.12 0.09     1.19 -0.10 0.04     1.37 -0.07 0.04
+    paper, phase 2 (--steps 0 --phase2-steps 600)           0.99  0.26 0.00     0.98  0.38 0.01     0.97  0.47 0.00
+    phase 2, mp 0.17, g 3, floor 0.3                        0.94  0.53 0.04     0.80  0.70 0.07     0.78  0.76 0.05
+      + residual_in_boxes                                   0.89  0.46 0.05     0.86  0.70 0.05     0.72  0.79 0.06
+      + photometric_blur [2, 4] (no boxes)                  0.96  0.49 0.04     0.72  0.63 0.14     0.69  0.77 0.09
+      + train.lr 1e-3 (no boxes)                            0.93  0.57 0.03     0.75  0.75 0.06     0.72  0.73 0.05
+      + residual_in_boxes + model.residual_scale 0.1        0.94  0.37 0.05     0.83  0.55 0.05     0.82  0.78 0.05
+    phase 2, mp 0.17, g 10, floor 0.3                       0.89  0.55 0.08     0.67  0.68 0.13     0.57  0.82 0.12
+      + residual_in_boxes                                   0.87  0.79 0.04     0.65  0.84 0.11     0.52  0.84 0.14
+    phase 2, R (g 30)                                       0.84  0.60 0.11     0.63  0.74 0.14     0.46  0.85 0.18
+      + photometric_blur [2, 4]                             0.80  0.56 0.15     0.61  0.77 0.16     0.50  0.83 0.19
+    phase 2 R 600 steps, then phase 3 R (L_mr 0.2), --init   +100: 0.41 0.86 0.24    +200: 0.40 0.87 0.24
+    phase 2 g 10 + boxes 600, then phase 3 without L_mr      +100: 0.54 0.84 0.13    +200: 0.60 0.83 0.10
+    phase 2 g 10 + boxes 600, then phase 3 with L_mr 0.2     +100: 0.65 0.79 0.19    +200: 0.58 0.82 0.18
+    rung 0, supervised fit (L2 to the true field)           0.52  0.88 0.31     0.50  0.95 0.29     0.41  0.96 0.31
+
+    phase 2 R 400 steps, then phase 3 R 200 steps           400: 0.63 0.74 0.14  500: 0.46 0.79 0.18  600: 0.45 0.82 0.18
+
+Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
+
+    rung 2 (true pose), R: phase 1 leaves the depth at the constant solution (AbsRel 0.584, a constant's
+        0.584): with metric poses and the initial ~0.2 m depth the DepthNet does not leave it in 250 steps;
+        the motion then learns nothing (EPE ratio 1.00-1.03, cosine <= 0.16, IoU 0.14 after phase 3).
+    rung 3 (nothing given): depth AbsRel 0.358 after phase 1 (constant 0.584; object pixels 0.544);
+        end of phase 2: paper 1.00 0.06 0.00, R 0.93 0.20 0.07 (Otsu foreground 0.34, box alone 0.62);
+        phase 3 with R's g 30 raised the object AbsRel to 0.82-0.85 and the EPE ratio to 1.12. In the demo
+        (`dacsac-lite demo --set ...`, its 6 streets) R in phase 2 and mp 0.17 in phase 3 ended at an EPE ratio
+        of 1.97, R in phase 2 alone at 1.49 (IoU 0.075, Otsu 0.32): phase 3 grows the field the wrong way, so
+        `configs/synthetic.yaml` keeps the paper's weights. The demo's own schedule (100 + 50 steps of phases 2 and 3): paper
+        1.00 -> 0.97, R 1.00 -> 1.27.
+
+The full pipeline does not learn the field in these budgets: the lite DepthNet at 208 x 64 blurs the cars into
+the road (object AbsRel 0.54), and L_g, the term that carries rung 1, then measures the depth network's errors
+more than the cars' motion.
+
+What made the difference: lambda_mp by the paper's own rule (section 4.1: each weighted loss about 0.05 x
+lambda_p L_p; `--profile` gives L_mp = 0.031 and L_p = 0.18 at the truth, so 0.17 to 0.29 instead of the
+supplement's 0.5 / 1.0 tuned at 832 x 256), then lambda_g (the only term that sees motion along the viewing
+ray, most of a car's motion here: 3 -> 10 -> 30), then `residual_in_boxes`. L_mr in phase 3 raises the IoU
+(0.10 -> 0.18 over 200 steps from the same phase-2 weights) at an equal EPE. Not kept: blur, a larger
+learning rate, a larger output scale. The IoU stays below the box alone even for the supervised field:
+Eq. 3 accepts a vector only within 20 % per axis of the hypothesis.
 """
 
 from __future__ import annotations
@@ -48,6 +104,9 @@ CONFIG = Path(__file__).resolve().parents[1] / "configs" / "synthetic.yaml"
 RESULTS = Path(__file__).resolve().parent / "results" / "ladder"
 TRAIN_SEED, VAL_SEED = 1, 7  # the demo's training streets (its `write_dataset(..., seed + 1)`), unseen ones
 ORACLE = {1: ["depth", "pose"], 2: ["pose"], 3: []}
+# the motion recipe of the table below (each a departure, a named option; configs/synthetic.yaml keeps the paper's)
+RECIPE = ["loss.weights.phase2.mp=0.17", "loss.weights.phase2.g=30", "loss.csac_relative_floor=0.3",
+          "model.residual_in_boxes=true"]
 
 
 def write_ladder_data(root: Path, train: int = 6, val: int = 4, frames: int = 20, size=(64, 208)) -> Path:
@@ -152,9 +211,9 @@ def descent_cosine(trainer: Trainer, weights: dict, options, a: float = 0.0) -> 
     return pixel / max(n_pixel, 1), car / max(n_car, 1)
 
 
-def profile(root: Path, overrides: list[str], phase: int = 3) -> dict:
+def profile(root: Path, out: Path, overrides: list[str], phase: int = 3) -> dict:
     """`objective.objective_profile` of phase `phase`'s weights, averaged over the validation snippets."""
-    cfg = rung_config(1, root, Path("/tmp/ladder_profile"), {phase: 1}, 1, overrides)
+    cfg = rung_config(1, root, out / "profile", {phase: 1}, 1, overrides)
     trainer = Trainer(cfg)
     weights = phase_of(cfg, phase).weights
     batches = list(trainer.validation_batches())
@@ -172,7 +231,7 @@ def profile(root: Path, overrides: list[str], phase: int = 3) -> dict:
 
 def print_table(result: dict) -> None:
     """One line per validation: step, EPE ratio, cosine, moving IoU and its baselines, L_p moving / static."""
-    print(f"rung {result['rung']} {result['name']}: {' '.join(result['overrides']) or '(paper settings)'}")
+    print(f"rung {result['rung']} {result['name']}: {' '.join(result['overrides']) or '(configs/synthetic.yaml)'}")
     print("  step  epe_ratio  cosine  iou    box    otsu   true   Lp_mov Lp_stat abs_rel")
     for r in result["records"]:
         f = lambda k: r.get(k, float("nan"))  # noqa: E731
@@ -189,12 +248,14 @@ def main() -> None:
     parser.add_argument("--phase2-steps", type=int, default=0, help="steps of phase 2 before phase 3")
     parser.add_argument("--every", type=int, default=50, help="steps between validations")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override (repeatable)")
+    parser.add_argument("--recipe", action="store_true", help="add the motion recipe (RECIPE) to the config")
     parser.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights (e.g. a phase-2 run)")
     parser.add_argument("--data", type=Path, default=Path("out/ladder_data"))
     parser.add_argument("--streets", type=int, default=24, help="training streets")
     parser.add_argument("--out", type=Path, default=Path("runs/ladder"))
     parser.add_argument("--quick", action="store_true", help="smoke run: rung 1, 4 steps, tiny data")
     parser.add_argument("--profile", action="store_true", help="no training: the objective from no motion to the truth")
+    parser.add_argument("--profile-phase", type=int, choices=[2, 3], default=3, help="whose weights --profile uses")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.quick:
@@ -203,10 +264,12 @@ def main() -> None:
     else:
         write_ladder_data(args.data, train=args.streets)
     name = args.name or f"rung{args.rung}"
+    if args.recipe:
+        args.set = RECIPE + args.set
     if args.profile:
-        table = profile(args.data, args.set)
+        table = profile(args.data, args.out, args.set, args.profile_phase)
         keys = list(next(iter(table.values())))
-        print(f"objective of phase 3 along a * true field ({' '.join(args.set) or 'paper settings'}); total without s, h")
+        print(f"objective of phase {args.profile_phase} along a * true field ({' '.join(args.set) or 'configs/synthetic.yaml'}); total without s, h")
         print("    a  " + "  ".join(f"{k:>7}" for k in keys))
         for a, row in table.items():
             print(f"  {a:4.2f} " + "  ".join(f"{row[k]:7.4f}" for k in keys))

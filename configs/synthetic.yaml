@@ -1,11 +1,18 @@
 # CPU preset on the synthetic world: "lite" networks (1/4 of the channels), 208x64 snippets of 3 frames,
 # 250 + 100 + 50 steps of batch 4 (phases 1, 2, 3), one CPU thread. This is what `dacsac-lite demo` trains
-# (5 min 50 s to 7 min 44 s on an idle 2-core machine, data and pictures included; 6 min 33 s last).
+# (5 min 50 s to 7 min 44 s on an idle 2-core machine, data and pictures included; 5 min 48 s last, on the
+# world of six-part cars, with another job part of the time).
 # The loss weights are the paper's (the phase table); only the schedule is short and the learning rate
 # higher (5e-4 instead of 1e-4; at 1e-3 the depth can saturate at max_depth in the first steps, when the
 # height prior L_h pulls the initial 0.2 m depth up to the scene's scale).
 # One thread: these small convolutions gain little from a second one, and on a busy machine a second
 # OpenMP thread waiting for a core makes each step several times slower.
+# The oracle ladder's motion recipe (benchmarks/bench_motion_ladder.py --recipe, chapter 06) is not the default:
+# it learns the field with the true depth and camera motion (rung 1: EPE ratio 0.97 -> 0.46 in 600 steps), but in
+# the demo's short full run its phase 2 leaves the field as poor as the paper's weights do and phase 3 then grows
+# it the wrong way (EPE ratio 1.49 against a zero field's). Add it with
+#   --set loss.weights.phase2.mp=0.17 --set loss.weights.phase2.g=30 --set loss.csac_relative_floor=0.3
+#   --set model.residual_in_boxes=true
 # Standalone (write the data first, at the same resolution so nothing is resized):
 #   dacsac-lite synth --out out/synthetic --sequences 6 --frames 20 --height 64 --width 208 --seed 1
 #   dacsac-lite train --config configs/synthetic.yaml

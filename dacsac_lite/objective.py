@@ -178,11 +178,10 @@ def objective(
             terms.append(photometric_loss(_frames(blurred, targets), sample_at(_frames(blurred, sources), pixels), *args))
         return sum(terms) / len(terms)
 
-    def motion_field() -> torch.Tensor:
-        """The field L_ms and L_mp see: in depth units, or in units of the pair's total translation."""
-        if options.motion_normalization == "none":
-            return residual
-        return normalize_motion(residual, _stack(outputs, "T_2_to_1")[:, :3, 3, None, None] + residual)
+    if options.motion_normalization == "none":
+        motion_field = residual  # the field L_ms and L_mp see: in depth units, or in units of the total translation
+    else:
+        motion_field = normalize_motion(residual, _stack(outputs, "T_2_to_1")[:, :3, 3, None, None] + residual)
 
     def height() -> torch.Tensor:
         frames = outputs.depths.transpose(0, 1).flatten(0, 1)  # frame-major [S*B,1,H,W]
@@ -213,8 +212,8 @@ def objective(
         "s": lambda: smoothness_loss(1.0 / outputs.depths.flatten(0, 1), outputs.images.flatten(0, 1)),
         "h": height,
         "mr": regularization,
-        "ms": lambda: motion_smoothness_loss(motion_field(), D2, options.tau),
-        "mp": lambda: motion_sparsity_loss(motion_field()),
+        "ms": lambda: motion_smoothness_loss(motion_field, D2, options.tau),
+        "mp": lambda: motion_sparsity_loss(motion_field),
         "mc": consistency,
     }
     terms = {k: weights[k] * terms_fn[k]() for k in LOSS_KEYS if k in weights}

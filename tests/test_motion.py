@@ -175,3 +175,15 @@ def test_parameter_counts_of_the_paper_models():
         expected_motionnet_parameters(dam=False, shared=False)
     )
     assert count_parameters(MotionNet("paper", shared_encoder=False)) == 33_969_662
+
+
+def test_residual_scale_multiplies_the_field():
+    torch.manual_seed(0)
+    base = MotionNet("lite").eval()
+    torch.manual_seed(0)
+    tenfold = MotionNet("lite", residual_scale=0.1).eval()
+    with torch.no_grad():
+        a, b = base.residual(*_inputs()), tenfold.residual(*_inputs())
+    assert torch.allclose(b, 10.0 * a, rtol=1e-5, atol=1e-9)
+    with pytest.raises(ValueError, match="residual_scale"):
+        MotionNet("lite", residual_scale=0.0)
