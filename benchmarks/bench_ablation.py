@@ -54,6 +54,8 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from dacsac_lite.train.checkpoint import load_checkpoint
 from dacsac_lite.train.config import Config, config_differences, load_config
 from dacsac_lite.train.trainer import Trainer, build_dataset, load_trained_model
@@ -84,28 +86,21 @@ def check_reusable(run: Path, cfg: Config) -> None:
             raise ValueError(f"{run / name} was trained with another config (saved -> ablation):\n  {lines}")
 
 
-def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", required=True, help="prepared synthetic dataset (with val.txt)")
-    parser.add_argument("--out", default="runs/ablation", help="folder of the training runs")
-    parser.add_argument("--quick", action="store_true", help="a few steps per phase (smoke run)")
-    parser.add_argument("--set", action="append", default=[], help="extra config overrides (all runs)")
-    parser.add_argument("--reuse", action="append", default=[], metavar="DAM=RUN_DIR",
-                        help="phases 1-2 of branch DAM (none, last) from a finished run with its config (repeatable)")
-    args = parser.parse_args(argv)
-    out = Path(args.out)
-    base = [f"data.root={args.data}", "train.progress=false", *(["train.epochs=[1,1,1]", "train.samples_per_epoch=8"]
-                                                               if args.quick else []), *args.set]
-    reused = dict(item.partition("=")[::2] for item in args.reuse)
-    if not set(reused) <= {"none", "last"} or not all(reused.values()):
-        parser.error(f"--reuse takes DAM=RUN_DIR with DAM 'none' or 'last', got {args.reuse}")
-    result = {"config": str(CONFIG), "overrides": base, "reused": reused, "models": {}}
-    start = time.perf_counter()
+MOTION_KEYS = ("motion_iou", "motion_iou_box", "motion_iou_otsu", "motion_iou_true", "motion_epe_ratio", "motion_cosine")
+# the paper's claims, as (better, worse, metric): Table 3 (lower AbsRel) and Table 5 (higher IoU after CSAC)
+CLAIMS = [("A2", "A1", "abs_rel_obj"), ("A4", "A3", "abs_rel_obj"), ("A3", "A1", "abs_rel"), ("A4", "A2", "abs_rel"),
+          ("A4", "A1", "abs_rel"), ("A4", "A1", "abs_rel_obj"), ("A4", "A3", "motion_iou"), ("A4", "A3", "motion_epe_ratio")]
+LOWER_IS_BETTER = {"abs_rel", "abs_rel_obj", "motion_epe_ratio"}
+TIE = 1e-3  # a mean difference below this (the tables' last digit) is no difference
+
+
+def one_seed(base: list[str], out: Path, reused: dict[str, str]) -> dict:
+    """Phases 1-2 of the two DAM branches, then phase 3 of A1-A4 from them: {model: {dam, csac, phase1, phase3}}."""
     branches = {dam: load_config(CONFIG, [*base, f"model.dam_position={dam}", "train.phases=[1, 2]",
                                           f"train.out_dir={out / f'dam_{dam}'}"]) for dam in ("none", "last")}
     for dam, run in reused.items():
         check_reusable(Path(run), branches[dam])
-    shared = {}
+    shared, models = {}, {}
     for dam, cfg in branches.items():
         run = Path(reused.get(dam, out / f"dam_{dam}"))
         if dam not in reused:
@@ -117,19 +112,93 @@ def main(argv: list[str] | None = None) -> dict:
                                    f"loss.weights.phase3.mr={mr}", f"train.out_dir={out / name}"])
         Trainer(cfg, init=shared[dam]["init"]).fit()
         final = evaluate(out / name / "phase3.pt", cfg, residual=True)
-        result["models"][name] = {"dam": dam != "none", "csac": mr > 0, "phase1": shared[dam]["phase1"],
-                                  "phase3": {k: final[k] for k in (*DEPTH_KEYS, "motion_iou")}}
-    result["wall_time_s"] = round(time.perf_counter() - start, 1)
-    print(f"{'model':<6}{'DAM':>5}{'CSAC':>6}{'p1 all':>9}{'p1 obj':>9}{'p3 all':>9}{'p3 obj':>9}{'const':>9}"
-          f"{'IoU':>8}")
-    for name, m in result["models"].items():
+        models[name] = {"dam": dam != "none", "csac": mr > 0, "phase1": shared[dam]["phase1"],
+                        "phase3": {k: final[k] for k in (*DEPTH_KEYS, *MOTION_KEYS) if k in final}}
+    return models
+
+
+def seed_statistics(per_seed: list[dict]) -> dict:
+    """{model: {"phase1"|"phase3": {metric: (mean, std)}}} over the seeds (std with ddof 1; 0 for one seed)."""
+    stats = {}
+    for name in per_seed[0]:
+        stats[name] = {}
+        for part in ("phase1", "phase3"):
+            values = {k: np.array([s[name][part][k] for s in per_seed]) for k in per_seed[0][name][part]}
+            stats[name][part] = {k: (float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0) for k, v in values.items()}
+    return stats
+
+
+def judge_claims(per_seed: list[dict]) -> list[dict]:
+    """Each claim of CLAIMS: the mean difference over seeds and whether it holds beyond the seed spread.
+
+    "holds" when the paired difference (better - worse, signed so that > 0 is the paper's direction) is
+    positive on average by more than its standard deviation over the seeds and than `TIE`; "reversed" when
+    negative by as much; "within spread" otherwise.
+    """
+    verdicts = []
+    for better, worse, key in CLAIMS:
+        sign = -1.0 if key in LOWER_IS_BETTER else 1.0
+        diff = np.array([sign * (s[better]["phase3"][key] - s[worse]["phase3"][key]) for s in per_seed])
+        spread = float(diff.std(ddof=1)) if len(diff) > 1 else float("inf")
+        mean = float(diff.mean())
+        margin = max(spread, TIE)
+        verdict = "holds" if mean > margin else "reversed" if mean < -margin else "within spread"
+        verdicts.append({"claim": f"{better} better than {worse} on {key}", "gain": mean, "spread": spread,
+                         "verdict": verdict})
+    return verdicts
+
+
+def print_tables(stats: dict, verdicts: list[dict], seeds: int) -> None:
+    """Table 3 (AbsRel) and Table 5 (moving IoU before / after CSAC) as mean +- std over the seeds."""
+    f = lambda ms: f"{ms[0]:.3f}+-{ms[1]:.3f}"  # noqa: E731
+    print(f"Table 3 miniature, {seeds} seed(s): AbsRel after phase 1 / phase 3 (constant depth "
+          f"{stats['A1']['phase3']['abs_rel_constant'][0]:.3f})")
+    print(f"{'model':<6}{'DAM':>4}{'CSAC':>5}{'p1 all':>15}{'p1 obj':>15}{'p3 all':>15}{'p3 obj':>15}")
+    for name, m in stats.items():
+        dam, csac = MODELS[name][0] != "none", MODELS[name][1] > 0
         p1, p3 = m["phase1"], m["phase3"]
-        print(f"{name:<6}{'x' if m['dam'] else '-':>5}{'x' if m['csac'] else '-':>6}{p1['abs_rel']:>9.3f}"
-              f"{p1['abs_rel_obj']:>9.3f}{p3['abs_rel']:>9.3f}{p3['abs_rel_obj']:>9.3f}{p3['abs_rel_constant']:>9.3f}"
-              f"{p3['motion_iou']:>8.3f}")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2))
-    print(f"wrote {RESULTS} ({result['wall_time_s']:.0f} s)")
+        print(f"{name:<6}{'x' if dam else '-':>4}{'x' if csac else '-':>5}{f(p1['abs_rel']):>15}{f(p1['abs_rel_obj']):>15}"
+              f"{f(p3['abs_rel']):>15}{f(p3['abs_rel_obj']):>15}")
+    print("Table 5 miniature: moving-car IoU of the CSAC inliers, L_mr off (A3) / on (A4), with the baselines")
+    print(f"{'model':<6}{'IoU':>15}{'EPE ratio':>15}{'box alone':>15}{'Otsu fg':>15}{'true field':>15}")
+    for name in ("A3", "A4"):
+        p3 = stats[name]["phase3"]
+        print(f"{name:<6}" + "".join(f"{f(p3[k]):>15}" for k in ("motion_iou", "motion_epe_ratio", "motion_iou_box",
+                                                                   "motion_iou_otsu", "motion_iou_true")))
+    for v in verdicts:
+        print(f"  {v['claim']:<42} gain {v['gain']:+.3f} (spread {v['spread']:.3f}): {v['verdict']}")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True, help="prepared synthetic dataset (with val.txt)")
+    parser.add_argument("--out", default="runs/ablation", help="folder of the training runs")
+    parser.add_argument("--quick", action="store_true", help="a few steps per phase (smoke run)")
+    parser.add_argument("--seeds", type=int, default=1, help="train.seed 0..N-1, each a full set of runs (out/seed<N>)")
+    parser.add_argument("--set", action="append", default=[], help="extra config overrides (all runs)")
+    parser.add_argument("--reuse", action="append", default=[], metavar="DAM=RUN_DIR",
+                        help="phases 1-2 of branch DAM (none, last) of seed 0 from a finished run with its config (repeatable)")
+    parser.add_argument("--results", type=Path, default=RESULTS, help="JSON written here")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be at least 1, got {args.seeds}")
+    out = Path(args.out)
+    base = [f"data.root={args.data}", "train.progress=false", *(["train.epochs=[1,1,1]", "train.samples_per_epoch=8"]
+                                                               if args.quick else []), *args.set]
+    reused = dict(item.partition("=")[::2] for item in args.reuse)
+    if not set(reused) <= {"none", "last"} or not all(reused.values()):
+        parser.error(f"--reuse takes DAM=RUN_DIR with DAM 'none' or 'last', got {args.reuse}")
+    start = time.perf_counter()
+    per_seed = [one_seed([*base, f"train.seed={s}"], out / f"seed{s}" if args.seeds > 1 else out,
+                         reused if s == 0 else {}) for s in range(args.seeds)]
+    stats, verdicts = seed_statistics(per_seed), judge_claims(per_seed)
+    result = {"config": str(CONFIG), "overrides": base, "reused": reused, "seeds": args.seeds,
+              "per_seed": per_seed, "models": stats, "claims": verdicts,
+              "wall_time_s": round(time.perf_counter() - start, 1)}
+    print_tables(stats, verdicts, args.seeds)
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    args.results.write_text(json.dumps(result, indent=2))
+    print(f"wrote {args.results} ({result['wall_time_s']:.0f} s)")
     return result
 
 

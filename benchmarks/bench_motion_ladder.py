@@ -90,6 +90,7 @@ from pathlib import Path
 
 import torch
 
+from dacsac_lite.csac import box_pixels, magnitude
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.synthetic import write_dataset
 from dacsac_lite.objective import objective, objective_profile
@@ -98,7 +99,7 @@ from dacsac_lite.train.checkpoint import save_checkpoint
 from dacsac_lite.train.config import load_config
 from dacsac_lite.train.phases import apply_phase, get_phase
 from dacsac_lite.train.trainer import Trainer, phase_of
-from dacsac_lite.train.validation import to_device, validate
+from dacsac_lite.train.validation import csac_at, depth_scale, segmentation_pair, to_device, validate
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "synthetic.yaml"
 RESULTS = Path(__file__).resolve().parent / "results" / "ladder"
@@ -229,6 +230,54 @@ def profile(root: Path, out: Path, overrides: list[str], phase: int = 3) -> dict
     return table
 
 
+def diagnose(cfg, checkpoint: Path) -> dict:
+    """Where a trained field loses the moving-object IoU, on the validation snippets (pair (t+1, t)).
+
+    Per moving car (with a box): the cosine and magnitude ratio of its mean predicted vector against its mean
+    true vector, and the share of its pixels that are CSAC inliers (score > 0.5 under its box's best fg
+    hypothesis). Per box pixel: the share of the Otsu foreground that is not a car (road under the car, which
+    L_mr's fg term pushes up), and the share of fg / bg pixels where Eq. 5's gradient is alive
+    (alpha p (1 - p) > 0.3 of d penalty / d gap; the sigmoid is flat elsewhere) and where it is saturated (gap > 0.5).
+    A pixel in two boxes takes the union Otsu mask (`CSACResult.fg_mask`): an approximation where boxes overlap.
+    """
+    trainer = Trainer(cfg, init=checkpoint)
+    model, o = trainer.model.eval(), cfg.loss
+    cars: dict[str, list[float]] = {"cosine": [], "magnitude_ratio": [], "inlier_share": []}
+    px_stats: dict[str, list[torch.Tensor]] = {k: [] for k in ("fg_not_car", "fg_alive", "fg_saturated", "bg_alive", "bg_saturated")}
+    with torch.no_grad():
+        for batch in trainer.validation_batches():
+            batch = to_device(batch, trainer.device)
+            out = model(batch, overrides=oracle_overrides(batch, cfg.train.oracle))
+            source, t = segmentation_pair(out.images.shape[1])
+            scale = depth_scale(out, batch).view(-1, 1, 1, 1)
+            residual, depth = out.pair(source, t).residual * scale, out.depths[:, t] * scale
+            boxes = [b[t] for b in batch["boxes"]]
+            result = csac_at(residual, depth, boxes, o)
+            truth, instance, moving = batch["gt_residual"][:, t], batch["gt_instance"][:, t, 0], batch["gt_moving"][:, t, 0]
+            for b in range(len(boxes)):
+                for k in torch.unique(instance[b][moving[b]]).tolist():
+                    car = instance[b] == k
+                    p, g = residual[b][:, car].mean(1), truth[b][:, car].mean(1)
+                    cars["cosine"].append(float(torch.nn.functional.cosine_similarity(p, g, dim=0)))
+                    cars["magnitude_ratio"].append(float(p.norm() / g.norm().clamp_min(1e-6)))
+                    cars["inlier_share"].append(float((result.inlier_map[b, 0][car] > 0.5).float().mean()))
+            B, _, H, W = residual.shape
+            px = box_pixels(boxes, H, W, residual.device)
+            m = magnitude(residual.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel])
+            fg = result.fg_mask.reshape(-1)[px.pixel]
+            px_stats["fg_not_car"].append((instance.reshape(-1)[px.pixel] == 0)[fg].float())
+            for name, sel, m_bar, sign in (("fg", fg, result.fg_motion, 1.0), ("bg", ~fg, result.bg_motion, -1.0)):
+                bar = magnitude(m_bar)[px.box][sel]
+                gap = (sign * (bar - m[sel]) / bar.clamp_min(o.csac_eps)).clamp_min(0)
+                s = torch.sigmoid(o.csac_alpha * (gap - o.csac_beta))
+                px_stats[f"{name}_alive"].append((o.csac_alpha * s * (1 - s) > 0.3).float())
+                px_stats[f"{name}_saturated"].append((gap > 0.5).float())
+    summary = {f"car_{k}_median": round(float(torch.tensor(v).median()), 3) for k, v in cars.items()}
+    summary.update({k: round(float(torch.cat(v).mean()), 3) for k, v in px_stats.items()})
+    summary["moving_cars"] = len(cars["cosine"])
+    return summary
+
+
 def print_table(result: dict) -> None:
     """One line per validation: step, EPE ratio, cosine, moving IoU and its baselines, L_p moving / static."""
     print(f"rung {result['rung']} {result['name']}: {' '.join(result['overrides']) or '(configs/synthetic.yaml)'}")
@@ -256,6 +305,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smoke run: rung 1, 4 steps, tiny data")
     parser.add_argument("--profile", action="store_true", help="no training: the objective from no motion to the truth")
     parser.add_argument("--profile-phase", type=int, choices=[2, 3], default=3, help="whose weights --profile uses")
+    parser.add_argument("--diagnose", type=Path, default=None, metavar="CKPT",
+                        help="no training: where this rung-N checkpoint loses the moving IoU (see `diagnose`)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.quick:
@@ -273,6 +324,10 @@ def main() -> None:
         print("    a  " + "  ".join(f"{k:>7}" for k in keys))
         for a, row in table.items():
             print(f"  {a:4.2f} " + "  ".join(f"{row[k]:7.4f}" for k in keys))
+        return
+    if args.diagnose:
+        cfg = rung_config(args.rung or 1, args.data, args.out / "diagnose", {3: 1}, 1, args.set)
+        print(json.dumps(diagnose(cfg, args.diagnose), indent=1))
         return
     motion = {p: n for p, n in ((2, args.phase2_steps), (3, args.steps)) if n > 0}
     result = run(args.rung, name, motion, args.every, args.set, args.data, args.out, args.init)

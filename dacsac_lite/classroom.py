@@ -1,4 +1,4 @@
-"""`dacsac-lite classroom student SRC OUT`: student versions of the chapters, with the solutions taken out.
+"""`dacsac-lite classroom student|release|grade`: student versions of the chapters, and grading a class.
 
 Every chapter ends with exercise cells. An exercise cell holds its solution between the lines
 `### BEGIN SOLUTION` and `### END SOLUTION`, followed by a call to its self-check
@@ -17,6 +17,12 @@ student notebook stops at its first exercise with NotImplementedError (raised fr
 self-check, which calls the student's function) until the student writes the code; the check then
 either prints a pass line or says, with an AssertionError, what is wrong.
 
+`release` writes the versions for a graded class: each exercise cell is split into the student's answer cell
+(editable, solution stubbed) and its check cell (locked), both with nbgrader cell metadata (schema 3: grade
+ids `exNN_k` and `exNN_k_check`, 1 point per exercise, checksums as `nbgrader generate_assignment` computes
+them), so nbgrader's tools read them too. `grade` (`dacsac_lite.grading`) runs the students' copies with the
+hidden checks.
+
 `wrong` and `expect_rejected` are for whoever writes a check: `expect_rejected(check, wrong(answer))`
 hands the check the correct answer with every number shifted by one and asserts that it refuses it.
 """
@@ -24,8 +30,11 @@ hands the check the correct answer with every number shifted by one and asserts 
 from __future__ import annotations
 
 import argparse
+import ast
 import copy
 import functools
+import hashlib
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -38,6 +47,8 @@ if TYPE_CHECKING:  # nbformat comes with the notebook and test extras; imported 
 BEGIN = "### BEGIN SOLUTION"
 END = "### END SOLUTION"
 STUB = "raise NotImplementedError  # YOUR CODE HERE"
+CHECK_SUFFIX = "_check"  # grade id of an exercise's check cell: the answer cell's grade id + this
+POINTS = 1.0  # points of each exercise
 
 
 def solution_blocks(source: str) -> list[tuple[int, int]]:
@@ -103,8 +114,81 @@ def student_notebook(nb: nbformat.NotebookNode, name: str = "notebook") -> nbfor
     return student
 
 
-def write_student_versions(src: Path, out: Path) -> list[Path]:
-    """Student versions of the notebook `src` (or of every `*.ipynb` in the folder `src`) under `out`."""
+def chapter_id(name: str) -> str:
+    """The chapter number of a notebook file name (`05_csac.ipynb` -> "05"), else its stem made id-safe."""
+    stem = Path(name).stem
+    match = re.match(r"\d+", stem)
+    return match.group() if match else re.sub(r"[^A-Za-z0-9_-]", "_", stem)
+
+
+def grade_id(name: str, k: int) -> str:
+    """The nbgrader grade id of exercise `k` (from 1) of the notebook `name`: `exNN_k`."""
+    return f"ex{chapter_id(name)}_{k}"
+
+
+def split_exercise(source: str) -> tuple[str, str]:
+    """An exercise cell's source -> (answer, check): the check is everything from the first statement after the last solution block."""
+    last = solution_blocks(source)[-1][1]
+    after = [stmt.lineno - 1 for stmt in ast.parse(source).body if stmt.lineno - 1 > last]
+    if not after:
+        raise ValueError("an exercise cell must end with its check call, after the solution")
+    lines = source.splitlines()
+    return "\n".join(lines[: after[0]]).rstrip(), "\n".join(lines[after[0] :]).strip()
+
+
+def nbgrader_checksum(cell: nbformat.NotebookNode) -> str:
+    """nbgrader's checksum of a cell (`nbgrader.utils.compute_checksum`): md5 of source, type, flags, id, points."""
+    meta = cell.metadata["nbgrader"]
+    locked = not meta["solution"] and (meta["grade"] or meta["locked"])
+    m = hashlib.md5()
+    for part in (cell.source, cell.cell_type, str(meta["grade"]), str(meta["solution"]), str(locked), meta["grade_id"]):
+        m.update(part.encode("utf-8"))
+    if meta["grade"]:
+        m.update(str(float(meta["points"])).encode("utf-8"))
+    return m.hexdigest()
+
+
+def _nbgrader(cell: nbformat.NotebookNode, gid: str, solution: bool, points: float | None = None) -> None:
+    """Give `cell` nbgrader metadata: an answer cell (`solution`) or a locked check cell worth `points`."""
+    meta = {"grade": not solution, "grade_id": gid, "locked": not solution, "schema_version": 3,
+            "solution": solution, "task": False}
+    if not solution:
+        meta["points"] = points
+        cell.metadata.update(editable=False, deletable=False)  # read-only in JupyterLab and Notebook too
+    cell.metadata["nbgrader"] = meta
+    cell.metadata["nbgrader"].update(checksum=nbgrader_checksum(cell), cell_type=cell.cell_type)
+
+
+def release_notebook(nb: nbformat.NotebookNode, name: str = "notebook", points: float = POINTS) -> nbformat.NotebookNode:
+    """The graded-class version of `nb`: `student_notebook`, each exercise split into an answer cell and a locked check cell."""
+    import nbformat
+
+    student = student_notebook(nb, name)
+    cells, k = [], 0
+    for orig, cell in zip(nb.cells, student.cells):
+        cells.append(cell)
+        if not is_exercise(orig):
+            continue
+        k += 1
+        try:
+            answer, check = split_exercise(orig.source)
+        except (ValueError, SyntaxError) as err:
+            raise ValueError(f"{name}, exercise {k}: {err}") from err
+        cell.source = strip_solutions(answer)
+        _nbgrader(cell, grade_id(name, k), solution=True)
+        check_cell = nbformat.v4.new_code_cell(check)
+        check_cell.id = grade_id(name, k) + CHECK_SUFFIX
+        _nbgrader(check_cell, check_cell.id, solution=False, points=points)
+        cells.append(check_cell)
+    student.cells = cells
+    return student
+
+
+def write_student_versions(src: Path, out: Path, graded: bool = False) -> list[Path]:
+    """Student versions of the notebook `src` (or of every `*.ipynb` in the folder `src`) under `out`.
+
+    `graded`: the versions for a graded class (`release_notebook`) instead of `student_notebook`'s.
+    """
     import nbformat
 
     src, out = Path(src), Path(out)
@@ -119,7 +203,7 @@ def write_student_versions(src: Path, out: Path) -> list[Path]:
     written = []
     for path in paths:
         nb = nbformat.read(path, as_version=4)
-        student = student_notebook(nb, path.name)
+        student = release_notebook(nb, path.name) if graded else student_notebook(nb, path.name)
         nbformat.write(student, out / path.name)
         count = sum(is_exercise(c) for c in nb.cells)
         print(f"{path.name}: {count} exercise{'s' * (count != 1)}")
@@ -175,17 +259,40 @@ def expect_rejected(check: Callable[..., None], *args: Any, **kwargs: Any) -> st
 
 
 def _student_command(args: argparse.Namespace) -> int:
-    written = write_student_versions(args.src, args.out)
+    written = write_student_versions(args.src, args.out, graded=args.classroom_command == "release")
     print(f"wrote {len(written)} student notebook{'s' * (len(written) != 1)} to {args.out}")
     return 0
 
 
+def _grade_command(args: argparse.Namespace) -> int:
+    from dacsac_lite import grading
+
+    grades = grading.grade_submissions(args.submissions, args.out, args.source, args.checks, args.feedback, args.timeout)
+    print(f"wrote {len(grades)} grades to {args.out}")
+    return 0
+
+
 def register(subparsers) -> None:
-    """Add `dacsac-lite classroom student SRC OUT`."""
-    parser = subparsers.add_parser("classroom", help="classroom tools: student versions of the chapters",
+    """Add `dacsac-lite classroom student SRC OUT`, `classroom release SRC OUT` and `classroom grade SUBMISSIONS`."""
+    from dacsac_lite import grading
+
+    parser = subparsers.add_parser("classroom", help="classroom tools: student versions of the chapters, grading",
                                    description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="classroom_command", required=True)
     p = sub.add_parser("student", help="write student notebooks: solutions replaced by raise NotImplementedError")
     p.add_argument("src", type=Path, help="a notebook or a folder of notebooks (e.g. notebooks/)")
     p.add_argument("out", type=Path, help="output folder for the student versions")
     p.set_defaults(func=_student_command)
+    p = sub.add_parser("release", help="write student notebooks for a graded class (nbgrader metadata, locked checks)")
+    p.add_argument("src", type=Path, help="a notebook or a folder of notebooks (e.g. notebooks/)")
+    p.add_argument("out", type=Path, help="output folder for the student versions")
+    p.set_defaults(func=_student_command)
+    p = sub.add_parser("grade", help="run the students' notebooks with the hidden checks: a CSV of points",
+                       description=grading.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("submissions", type=Path, help="a folder with one folder of notebooks per student")
+    p.add_argument("--out", type=Path, required=True, help="the CSV to write (student, notebook, exercise, points, ...)")
+    p.add_argument("--source", type=Path, default=grading.SOURCE_DIR, help="the instructor's notebooks (with solutions)")
+    p.add_argument("--checks", type=Path, default=grading.CHECKS_DIR, help="folder of the hidden checks chNN.py")
+    p.add_argument("--feedback", type=Path, default=None, help="folder for <student>.md (default: feedback/ next to --out)")
+    p.add_argument("--timeout", type=float, default=900.0, help="seconds one notebook may run")
+    p.set_defaults(func=_grade_command)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import time
 from pathlib import Path
 
@@ -27,8 +28,10 @@ import torch
 from matplotlib.figure import Figure
 
 from dacsac_lite import viz
+from dacsac_lite.cli import positive_int
 from dacsac_lite.data.synthetic import SyntheticSequence, render_sequence, sequence_seed, write_dataset
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose
+from dacsac_lite.outputs import check_empty
 from dacsac_lite.train.checkpoint import save_checkpoint
 from dacsac_lite.train.config import load_config
 from dacsac_lite.train.report import plot_report, predict_snippet
@@ -180,8 +183,31 @@ def train_demo(
     return metrics
 
 
+DEMO_OUTPUTS = frozenset({"data", "ground_truth.png", "warps.png", "train_data", "train", "report.png", "checkpoint.pt",
+                          "metrics.json"})  # everything `run_demo` and `train_demo` write into their folder
+
+
+def is_demo_output(out: Path) -> bool:
+    """True where folder `out` holds a previous demo's output and nothing else."""
+    names = {p.name for p in Path(out).iterdir()} if Path(out).is_dir() else set()
+    return "warps.png" in names and names <= DEMO_OUTPUTS
+
+
+def clear_demo_output(out: Path, overwrite: bool) -> None:
+    """Remove a previous demo's output from `out`; UsageError for a non-empty folder of something else
+    (unless `overwrite`: then only the names the demo writes are replaced)."""
+    check_empty(out, "output folder", overwrite or is_demo_output(out))
+    for name in DEMO_OUTPUTS & ({p.name for p in Path(out).iterdir()} if Path(out).is_dir() else set()):
+        path = Path(out) / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+
+
 def _demo_command(args: argparse.Namespace) -> int:
     start = time.perf_counter()
+    clear_demo_output(Path(args.out), args.overwrite)
     run_demo(Path(args.out), args.seed, progress=not args.no_progress)
     if not args.no_train:
         train_demo(Path(args.out), args.seed, not args.no_progress, args.train_sequences, args.train_frames, args.set)
@@ -192,12 +218,13 @@ def _demo_command(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     """Add `dacsac-lite demo`."""
     p = subparsers.add_parser("demo", help="synthetic dataset, ground-truth pictures, then the three training phases and an evaluation")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder: new, empty or a previous demo's (which is replaced)")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty folder of something else")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-train", action="store_true", help="only the data and the ground-truth pictures")
-    p.add_argument("--train-sequences", type=int, default=TRAIN_SEQUENCES, help="sequences of the training data")
-    p.add_argument("--train-frames", type=int, default=TRAIN_FRAMES, help="frames per training sequence")
+    p.add_argument("--train-sequences", type=positive_int, default=TRAIN_SEQUENCES, help="sequences of the training data")
+    p.add_argument("--train-frames", type=positive_int, default=TRAIN_FRAMES, help="frames per training sequence")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override configs/synthetic.yaml, e.g. --set train.epochs=[1,1,1] (repeatable)")
     p.set_defaults(func=_demo_command)

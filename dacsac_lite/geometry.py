@@ -45,7 +45,7 @@ def _check_depth(name: str, depth: torch.Tensor) -> None:
         raise ValueError(f"{name} must be strictly positive (min {depth.min().item():.3g})")
 
 
-def _check_intrinsics(K: torch.Tensor, batch: int) -> None:
+def check_intrinsics(K: torch.Tensor, batch: int) -> None:
     """K must be [B,3,3], finite, with non-zero focal lengths (invertible)."""
     _check_shape("K", K, (batch, 3, 3))
     if not torch.isfinite(K).all():
@@ -53,6 +53,12 @@ def _check_intrinsics(K: torch.Tensor, batch: int) -> None:
     det = torch.linalg.det(K.double())
     if (det.abs() < 1e-12).any():
         raise ValueError("K is singular (zero focal length?)")
+
+
+def _check_finite(name: str, x: torch.Tensor) -> None:
+    """Raise ValueError where `x` holds NaN or inf."""
+    if not torch.isfinite(x).all():
+        raise ValueError(f"{name} contains NaN or inf")
 
 
 def _check_pose(name: str, T: torch.Tensor, batch: int) -> None:
@@ -81,6 +87,7 @@ def euler2mat(angles: torch.Tensor) -> torch.Tensor:
 def pose_vec2mat(vec: torch.Tensor) -> torch.Tensor:
     """Pose 6-vector `[tx, ty, tz, rx, ry, rz]` [B,6] -> homogeneous transform [B,4,4] (DESIGN §2)."""
     _check_shape("vec", vec, (None, 6))
+    _check_finite("vec", vec)
     T = torch.zeros(vec.shape[0], 4, 4, dtype=vec.dtype, device=vec.device)
     T[:, :3, :3] = euler2mat(vec[:, 3:])
     T[:, :3, 3] = vec[:, :3]
@@ -114,14 +121,14 @@ def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
 def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Pixels to camera points, `X = D(p) K^-1 [u, v, 1]^T`: depth [B,1,H,W], K [B,3,3] -> [B,3,H,W]."""
     _check_depth("depth", depth)
-    _check_intrinsics(K, depth.shape[0])
+    check_intrinsics(K, depth.shape[0])
     return depth_to_3d(depth, K.to(depth.dtype), normalize_points=False)
 
 
 def project(points: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Camera points [B,3,H,W] -> (pixels [B,2,H,W] as (u, v), z [B,1,H,W]); z is clamped to 1e-3 for the division."""
     _check_shape("points", points, (None, 3, None, None))
-    _check_intrinsics(K, points.shape[0])
+    check_intrinsics(K, points.shape[0])
     B, _, H, W = points.shape
     z = points[:, 2:3]
     xy = points[:, :2] / z.clamp(min=_Z_MIN)
@@ -174,6 +181,7 @@ def inverse_warp(
     residual [B,3,H,W] (object translation per target pixel, optional), src_depth [B,1,H,W] (optional).
     """
     _check_shape("src_image", src_image, (None, None, None, None))
+    _check_finite("src_image", src_image)
     B, _, H, W = src_image.shape
     _check_shape("tgt_depth", tgt_depth, (B, 1, H, W))
     _check_pose("T_tgt_to_src", T_tgt_to_src, B)
@@ -190,6 +198,7 @@ def inverse_warp(
     result = InverseWarpResult(image=image, valid=valid, pixels=pixels)
     if src_depth is not None:
         _check_shape("src_depth", src_depth, (B, 1, H, W))
+        _check_finite("src_depth", src_depth)
         result.computed_depth = z
         result.projected_depth = F.grid_sample(
             src_depth, grid, mode="bilinear", padding_mode="border", align_corners=True
@@ -256,11 +265,12 @@ def forward_warp(
     close the holes left by magnification. Differentiable in image and depth values (not in position).
     """
     _check_shape("src_image", src_image, (None, None, None, None))
+    _check_finite("src_image", src_image)
     B, C, H, W = src_image.shape
     _check_depth("src_depth", src_depth)
     _check_shape("src_depth", src_depth, (B, 1, H, W))
     _check_pose("T_src_to_tgt", T_src_to_tgt, B)
-    _check_intrinsics(K, B)
+    check_intrinsics(K, B)
     if not isinstance(upscale, int) or upscale < 1:
         raise ValueError(f"upscale must be an integer >= 1, got {upscale!r}")
 

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -53,6 +54,7 @@ from matplotlib.figure import Figure
 from PIL import Image
 
 from dacsac_lite import viz
+from dacsac_lite.cli import positive_float, positive_int
 from dacsac_lite.csac import csac_loss, motion_segmentation
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.boxes import crop_boxes, read_detections
@@ -416,6 +418,10 @@ def run_infer(
     max_frames: int | None = None, residual: bool = True, video: str = "gif", fps: float = 4.0, device: str = "auto",
 ) -> dict:
     """Load the model, read and resize the frames, predict, write everything under `out`; returns the summary."""
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive finite number, got {fps}")
+    if max_frames is not None and (isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 1):
+        raise ValueError(f"max_frames must be a positive integer (or None: every frame), got {max_frames!r}")
     dev = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else "cpu" if device == "auto" else device)
     ckpt, cfg, residual_trained = read_checkpoint(checkpoint)
     frames = load_frames(input_path, (cfg.data.height, cfg.data.width), K_file, boxes, max_frames)
@@ -446,9 +452,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--boxes", type=Path, help="folder of per-frame box files <frame>.json (enables CSAC inliers)")
     p.add_argument("--K", type=Path, help="3x3 intrinsics in pixels of the input frames (default: FOLDER/cam.txt or KITTI-like)")
-    p.add_argument("--max-frames", type=int, help="use only the first N frames")
+    p.add_argument("--max-frames", type=positive_int, help="use only the first N frames")
     p.add_argument("--no-residual", action="store_true", help="residual motion off: depth and ego-motion only")
     p.add_argument("--video", choices=["gif", "mp4"], default="gif", help="animation format (default gif)")
-    p.add_argument("--fps", type=float, default=4.0, help="frames per second of the animation")
+    p.add_argument("--fps", type=positive_float, default=4.0, help="frames per second of the animation")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1 ...")
     p.set_defaults(func=_infer_command)

@@ -30,7 +30,7 @@ from kornia.filters import gaussian_blur2d
 from kornia.metrics import ssim
 
 from dacsac_lite.csac import box_pixels, csac_loss
-from dacsac_lite.geometry import pixels_to_grid
+from dacsac_lite.geometry import check_intrinsics, pixels_to_grid
 
 PAPER_GAMMAS = (0.3, 1.5)  # supplement: {gamma1, gamma2} = {0.3, 1.5} "based on cross-validation"
 SC_SFM_GAMMAS = (0.15, 0.425)  # SC-SfMLearner's 0.15 * L1 + 0.85 * (1 - SSIM) / 2 in this function's form
@@ -220,8 +220,11 @@ def height_prior_loss(
     """
     _check("depth", depth, 1)
     B, _, H, W = depth.shape
-    if not isinstance(K, torch.Tensor) or tuple(K.shape) != (B, 3, 3):
-        raise ValueError(f"K must be a tensor [{B},3,3], got {getattr(K, 'shape', type(K))}")
+    if not isinstance(K, torch.Tensor):
+        raise ValueError(f"K must be a tensor [{B},3,3], got {type(K)}")
+    check_intrinsics(K, B)
+    if not (depth.detach().mean(dim=(1, 2, 3)) > 0).all():
+        raise ValueError("depth: every image needs a positive mean depth (L_h divides by it)")
     if not isinstance(boxes, (list, tuple)) or len(boxes) != B:
         raise ValueError(f"boxes must be a list of {B} tensors [N,4] (one per image)")
     height_prior = torch.as_tensor(height_prior, dtype=depth.dtype, device=depth.device)

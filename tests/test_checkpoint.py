@@ -109,3 +109,63 @@ def test_arbitrary_pickles_are_refused(tmp_path, capsys):
     torch.save({"a": 1}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="format tag"):
         load_checkpoint(tmp_path / "other.pt")
+
+
+def test_export_refuses_its_own_input_and_an_existing_output(nets, tmp_path, capsys):
+    """Finding 4 of issue 18: `export X X` replaced a training checkpoint with a weights-only one."""
+    from dacsac_lite.cli import main
+
+    cfg = load_config(None, ["model.preset=lite"])
+    path = save_checkpoint(tmp_path / "last.pt", cfg, nets, _optimizer(nets), {"phase": 1, "epoch": 0, "step": 0,
+                                                                               "global_step": 1, "done": []})
+    before = path.read_bytes()
+    for argv in (["export", str(path), str(path)], ["export", str(path), str(tmp_path / "." / "last.pt"), "--overwrite"]):
+        assert main(argv) == 2
+        assert "is the input file itself" in capsys.readouterr().err
+    assert path.read_bytes() == before and "progress" in load_checkpoint(path)
+    (tmp_path / "w.pt").write_bytes(b"user's file")
+    assert main(["export", str(path), str(tmp_path / "w.pt")]) == 2
+    assert "exists" in capsys.readouterr().err and (tmp_path / "w.pt").read_bytes() == b"user's file"
+    assert main(["export", str(path), str(tmp_path / "w.pt"), "--overwrite", "--half"]) == 0
+    assert "progress" not in load_checkpoint(tmp_path / "w.pt")
+
+
+def test_damaged_tensors_are_refused_by_their_checksum(nets, tmp_path):
+    """Finding 6 of issue 18: a checkpoint with flipped weight bytes used to load and run without a word."""
+    cfg = load_config(None, ["model.preset=lite"])
+    path = save_checkpoint(tmp_path / "c.pt", cfg, nets)
+    assert not (tmp_path / "c.pt.tmp").exists()
+    raw = bytearray(path.read_bytes())
+    weights = nets.depth_net.state_dict()
+    name = next(k for k, v in weights.items() if v.is_floating_point() and v.numel() > 100)
+    needle = weights[name].reshape(-1)[:16].numpy().tobytes()  # these bytes are stored once, in this tensor
+    at = bytes(raw).index(needle) + 5
+    raw[at] ^= 0x10
+    (tmp_path / "bad.pt").write_bytes(bytes(raw))
+    assert torch.load(tmp_path / "bad.pt", weights_only=True)["format"] == "dacsac-lite-checkpoint"  # loads...
+    with pytest.raises(ValueError, match="bad.pt is damaged"):  # ... but is refused
+        load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_checkpoints_without_a_checksum_still_load(nets, tmp_path):
+    from pathlib import Path
+
+    for old in sorted((Path(__file__).resolve().parents[1] / "data_samples" / "checkpoints").glob("*.pt")):
+        assert "model" in load_checkpoint(old)  # written before checksums existed
+    cfg = load_config(None, ["model.preset=lite"])
+    ckpt = torch.load(save_checkpoint(tmp_path / "c.pt", cfg, nets), weights_only=True)
+    del ckpt["checksum"]
+    torch.save(ckpt, tmp_path / "old.pt")
+    load_model(load_checkpoint(tmp_path / "old.pt"), DacsacModel(preset="lite"))
+
+
+def test_checkpoint_write_is_fsynced_before_the_rename(nets, tmp_path, monkeypatch):
+    """A power loss after the rename must find the data on disk: fsync of the file, then rename, then the folder."""
+    import os
+
+    calls = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(os, "fsync", lambda fd: (calls.append("fsync"), real_fsync(fd))[1])
+    monkeypatch.setattr(os, "replace", lambda a, b: (calls.append("replace"), real_replace(a, b))[1])
+    save_checkpoint(tmp_path / "c.pt", load_config(None, ["model.preset=lite"]), nets)
+    assert calls == ["fsync", "replace", "fsync"]

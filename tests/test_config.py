@@ -61,6 +61,15 @@ def test_overrides_parse_yaml_and_floats_written_as_1e_4(tmp_path):
         (["loss.csac_hypotheses=0"], "csac_hypotheses"),
         (["model.splat_upscale=0"], "splat_upscale"),
         (["train.oracle=[flow]"], "train.oracle"),
+        # finding 6 of issue 18: these used to pass (or die later with a ZeroDivisionError)
+        (["train.lr=.inf"], "finite numbers; NaN or inf in train.lr"),
+        (["train.lr=nan"], "NaN or inf in train.lr"),
+        (["train.grad_clip=.nan"], "NaN or inf in train.grad_clip"),
+        (["loss.weights.phase1.p=.nan"], "NaN or inf in loss.weights.phase1.p"),
+        (["train.batch_size=true"], "train.batch_size must be of type int, got True"),
+        (["train.log_every=0"], "train.log_every must be an integer >= 1"),
+        (["train.checkpoint_every=-1"], "train.checkpoint_every must be an integer >= 0"),
+        (["train.lr=[1"], "not valid YAML"),
     ],
 )
 def test_bad_settings_raise(override, message):
@@ -102,3 +111,18 @@ def test_every_loss_and_model_option_is_reachable_and_fingerprinted():
 
     model = build_model(changed)
     assert model.splat_upscale == 1 and float(model.height_prior) == pytest.approx(1.6)
+
+
+def test_errors_name_the_file_or_the_override(tmp_path):
+    """Finding 6 of issue 18: YAML errors named `"<unicode string>"`, not the file."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train:\n  lr: 1e-4\n  phases: [1, 2\n")
+    with pytest.raises(ValueError, match=f"config file {bad} is not valid YAML: .* line 4") as err:
+        load_config(bad)
+    assert "<unicode string>" not in str(err.value)
+    bad.write_text("train:\n  log_every: 0\n")
+    with pytest.raises(ValueError, match=f"^config file {bad}: train.log_every"):
+        load_config(bad, ["train.lr=1e-3"])
+    bad.write_text("train:\n  lr: 1.0e-3\n")
+    with pytest.raises(ValueError, match="^--set train.lr=.inf: .*train.lr"):
+        load_config(bad, ["train.lr=.inf"])

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from dacsac_lite import cli
 from dacsac_lite.data import format as fmt
-from dacsac_lite.demo import masked_mean, photometric_error, run_demo
+from dacsac_lite.demo import clear_demo_output, masked_mean, photometric_error, run_demo
+from dacsac_lite.outputs import UsageError
 
 
 def test_photometric_error_and_masked_mean():
@@ -42,3 +44,20 @@ def test_demo_is_a_cli_command(tmp_path):
     parser = cli.build_parser()
     args = parser.parse_args(["demo", "--out", str(tmp_path), "--seed", "3", "--no-progress"])
     assert args.seed == 3 and args.no_progress and args.func.__module__ == "dacsac_lite.demo"
+
+
+def test_demo_replaces_only_its_own_output(tmp_path):
+    """Finding 2 of issue 18: `demo --no-train --out DIR` used to rewrite DIR/data/train.txt of whatever was there."""
+    user = tmp_path / "user"
+    fmt.write_split(user / "data", "train", ["my_sequence"])
+    with pytest.raises(UsageError, match="not empty"):
+        clear_demo_output(user, overwrite=False)
+    assert fmt.read_split(user / "data", "train") == ["my_sequence"]
+    previous = tmp_path / "demo"  # a previous demo's output is the demo's own: replaced without --overwrite
+    fmt.write_split(previous / "data", "train", ["synth_0000_000"])
+    (previous / "warps.png").write_bytes(b"png")
+    clear_demo_output(previous, overwrite=False)
+    assert list(previous.iterdir()) == []
+    (user / "notes.txt").write_text("keep")
+    clear_demo_output(user, overwrite=True)  # --overwrite: the names the demo writes go, the rest stays
+    assert [p.name for p in user.iterdir()] == ["notes.txt"]

@@ -16,9 +16,7 @@ def _run(capsys, argv):
 
 
 def test_eval_depth_json_and_table(tmp_path, capsys):
-    gt = np.empty(2, dtype=object)  # Monodepth2's gt_depths.npz: an object array of maps
-    gt[0], gt[1] = np.full((4, 6), 10.0), np.full((6, 8), 20.0)
-    np.savez(tmp_path / "gt.npz", data=gt)
+    np.savez(tmp_path / "gt.npz", data_0=np.full((4, 6), 10.0), data_1=np.full((6, 8), 20.0))  # maps of two sizes
     np.save(tmp_path / "pred.npy", np.stack([np.full((3, 4), 1.0), np.full((3, 4), 1.1)]))
     argv = ["eval", "depth", "--pred", str(tmp_path / "pred.npy"), "--gt", str(tmp_path / "gt.npz"),
             "--protocol", "waymo", "--no-median-scaling"]
@@ -86,6 +84,37 @@ def test_eval_vo(tmp_path, capsys):
     assert "t_err (%)" in text and "r_err (deg/100m)" in text and "ATE" in text
 
 
-def test_eval_missing_files_named(tmp_path):
-    with pytest.raises(FileNotFoundError, match="nope.npy"):
-        main(["eval", "depth", "--pred", str(tmp_path / "nope.npy"), "--gt", str(tmp_path / "gt.npz")])
+def test_eval_missing_files_named(tmp_path, capsys):
+    assert main(["eval", "depth", "--pred", str(tmp_path / "nope.npy"), "--gt", str(tmp_path / "gt.npz")]) == 1
+    assert capsys.readouterr().err == f"dacsac-lite: error: missing prediction file: {tmp_path / 'nope.npy'}\n"
+
+
+class _Payload:
+    """Pickles to a call that writes a marker file: what a hostile object array in an .npz can hold."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_eval_depth_never_unpickles(tmp_path, capsys):
+    """Finding 1: `--gt` / `--obj-masks` of object arrays are refused, and their payload never runs."""
+    np.save(tmp_path / "pred.npy", np.ones((1, 3, 4)))
+    np.savez(tmp_path / "good.npz", data=np.full((1, 3, 4), 2.0))
+    marker = tmp_path / "payload_ran"
+    hostile = np.empty(1, dtype=object)
+    hostile[0] = _Payload(marker)
+    np.savez(tmp_path / "evil.npz", data=hostile)
+    base = ["eval", "depth", "--pred", str(tmp_path / "pred.npy"), "--protocol", "waymo", "--json"]
+    evil, good = str(tmp_path / "evil.npz"), str(tmp_path / "good.npz")
+    for argv in (["--gt", evil], ["--gt", good, "--obj-masks", evil]):
+        assert main(base + argv) == 1
+        err = capsys.readouterr().err
+        assert "pickled object array" in err and "never loads" in err and err.count("\n") == 1
+    assert not marker.exists()
+    assert json.loads(_run(capsys, base + ["--gt", str(tmp_path / "good.npz")]))["num_images"] == 1  # [N,H,W]
+    np.savez(tmp_path / "eigen.npz", depth_0000=np.full((3, 4), 2.0))  # `prepare kitti --eigen-test`'s layout
+    out = json.loads(_run(capsys, base + ["--gt", str(tmp_path / "eigen.npz"), "--no-median-scaling"]))
+    assert out["all"]["abs_rel"] == pytest.approx(0.5)  # |2 - 1| / 2

@@ -168,6 +168,9 @@ def test_forward_warp_gradients_reach_image_and_depth():
         ({"K": torch.eye(3)}, "K must have shape"),
         ({"T_tgt_to_src": torch.eye(4)}, "T_tgt_to_src must have shape"),
         ({"residual": torch.zeros(1, 2, 8, 12)}, "residual must have shape"),
+        # finding 6 of issue 18: NaN in the source image or depth used to pass silently
+        ({"src_image": torch.full((1, 3, 8, 12), float("nan"))}, "src_image contains NaN or inf"),
+        ({"src_depth": torch.full((1, 1, 8, 12), float("inf"))}, "src_depth contains NaN or inf"),
     ],
 )
 def test_inverse_warp_rejects_bad_input(kwargs, message):
@@ -188,3 +191,11 @@ def test_forward_warp_rejects_bad_upscale_and_depth():
         forward_warp(img, torch.ones(1, 1, 8, 12), T, K, upscale=0)
     with pytest.raises(ValueError, match="strictly positive"):
         forward_warp(img, -torch.ones(1, 1, 8, 12), T, K)
+
+
+def test_pose_vec2mat_and_forward_warp_reject_nan():
+    """Finding 6 of issue 18: a NaN pose vector used to give a NaN transform silently."""
+    with pytest.raises(ValueError, match="vec contains NaN or inf"):
+        pose_vec2mat(torch.tensor([[0.0, 0.0, float("nan"), 0.0, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match="src_image contains NaN or inf"):
+        forward_warp(torch.full((1, 3, 8, 12), float("nan")), torch.ones(1, 1, 8, 12), torch.eye(4)[None], _K())

@@ -145,3 +145,19 @@ def test_pretrained_checkpoint_on_the_sample(tmp_path):
     assert summary["residual_enabled"] and summary["boxes"]  # trained through phases 1-3
     assert all(summary["finite"].values()) and set(summary["finite"]) == {"depth", "residual", "ego", "inliers", "moving"}
     assert (tmp_path / "out" / "sequence.gif").is_file() and (tmp_path / "out" / "overview.png").is_file()
+
+
+def test_bad_fps_and_max_frames_are_refused_before_anything_is_written(ckpt, tmp_path, capsys):
+    """Finding 6 of issue 18: `--fps 0` died with a ZeroDivisionError after writing half its outputs,
+    `--max-frames -1` silently dropped the last frame."""
+    from dacsac_lite.cli import main
+
+    for flag, value in (("--fps", "0"), ("--fps", "nan"), ("--max-frames", "-1"), ("--max-frames", "0")):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["infer", "--checkpoint", str(ckpt), "--input", str(SEQ), "--out", str(tmp_path / "out"), flag, value])
+        assert exit_info.value.code == 2 and f"argument {flag}: must be a positive" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="fps must be a positive finite number"):
+        infer.run_infer(ckpt, SEQ, tmp_path / "out", fps=0.0)
+    with pytest.raises(ValueError, match="max_frames must be a positive integer"):
+        infer.run_infer(ckpt, SEQ, tmp_path / "out", max_frames=-1)
+    assert not (tmp_path / "out").exists()

@@ -435,3 +435,20 @@ def test_real_split_files_parsed():
     # the Eigen test images come from the test scenes
     scenes = kitti.read_test_scenes(SPLITS / "test_scenes.txt")
     assert {Path(folder).name.removesuffix("_sync") for folder, _, _ in eigen} <= scenes
+
+
+def test_zero_filled_or_non_finite_velodyne_scans_are_refused(tmp_path):
+    """Finding 2 of issue 18: a scan cut off at a point boundary and zero-filled (an interrupted, pre-allocated
+    copy) used to load as a scan whose last points sit at the origin."""
+    points = np.tile(np.array([[5.0, 1.0, 0.5, 0.3]], np.float32), (6, 1))
+    path = tmp_path / "scan.bin"
+    np.concatenate([points, np.zeros((2, 4), np.float32)]).tofile(path)  # 32 bytes of zeros: a 16-byte boundary
+    with pytest.raises(ValueError, match="last 2 of 8 points are all zeros"):
+        kitti.read_velodyne(path)
+    points[3, 1] = np.nan
+    points.tofile(path)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        kitti.read_velodyne(path)
+    points[3, 1] = 1.0
+    points.tofile(path)
+    np.testing.assert_array_equal(kitti.read_velodyne(path), points)

@@ -165,6 +165,12 @@ def test_height_prior_hand_values_and_gradient():
         height_prior_loss(depth, boxes, K, -1.0)
     with pytest.raises(ValueError, match="malformed"):
         height_prior_loss(depth, [torch.tensor([[5.0, 30.0, 25.0, 10.0]])], K, 1.5)
+    with pytest.raises(ValueError, match="positive mean depth"):  # was inf
+        height_prior_loss(torch.zeros_like(depth), boxes, K, 1.5)
+    singular = K.clone()
+    singular[0, 1, 1] = 0.0
+    with pytest.raises(ValueError, match="singular"):  # was accepted (D_approx = 0)
+        height_prior_loss(depth, boxes, singular, 1.5)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -187,3 +187,15 @@ def test_residual_scale_multiplies_the_field():
     assert torch.allclose(b, 10.0 * a, rtol=1e-5, atol=1e-9)
     with pytest.raises(ValueError, match="residual_scale"):
         MotionNet("lite", residual_scale=0.0)
+
+
+def test_refine_channels_widens_only_the_narrow_refinement_towers():
+    """Lite features are (8 input, 16, 16, 32, 64, 128) channels: a floor of 32 widens the full, 1/2, 1/4 blocks."""
+    widths = lambda net: [block.tower_a[0].out_channels for block in net.residual_decoder.refine]  # noqa: E731
+    assert widths(MotionNet("lite")) == [128, 64, 32, 16, 16, 8]
+    wide = MotionNet("lite", refine_channels=32)
+    assert widths(wide) == [128, 64, 32, 32, 32, 32]
+    I_a = _inputs()[0]
+    assert wide.residual(*_inputs()).shape == (I_a.shape[0], 3, *I_a.shape[-2:])
+    with pytest.raises(ValueError, match="refine_channels"):
+        MotionNet("lite", refine_channels=0)

@@ -115,3 +115,33 @@ def test_cli_prepare_waymo(tmp_path):
     ds = SequenceFolder(tmp_path / "out", split="train", sequence_length=3)
     assert ds[0]["images"].shape == (3, 3, 16, 24) and len(ds[0]["boxes"][0]) == 1
 
+
+
+def test_prepare_never_clobbers_and_leaves_nothing_half_written(tmp_path):
+    """Finding 2 of issue 18: `prepare` into a non-empty folder used to overwrite frames, rewrite train.txt and
+    delete the user's val.txt; a truncated PNG left a half-written sequence in `--out`."""
+    from dacsac_lite.outputs import UsageError
+
+    raw = write_kitti_raw(tmp_path / "raw", drives=(1, 2), frames=3)
+    argv = ["prepare", "kitti", "--raw", str(raw), "--width", "12", "--height", "5", "--no-progress"]
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "val.txt").write_text("my_sequence\n")
+    with pytest.raises(UsageError, match="not empty.*--overwrite"):
+        _cli([*argv, "--out", str(out)])
+    assert [p.name for p in out.iterdir()] == ["val.txt"] and (out / "val.txt").read_text() == "my_sequence\n"
+    with pytest.raises(UsageError, match="inside the output folder"):
+        _cli([*argv, "--out", str(tmp_path), "--overwrite"])  # replacing it would delete the raw data
+
+    png = raw / DATE / f"{DATE}_drive_0002_sync" / "image_02" / "data" / "0000000002.png"
+    intact = png.read_bytes()
+    png.write_bytes(intact[: len(intact) // 2])  # the last frame read
+    with pytest.raises(ValueError, match="not a readable image"):
+        _cli([*argv, "--out", str(tmp_path / "new")])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine", "raw"]  # no `new`, no staging folder left
+
+    png.write_bytes(intact)
+    assert _cli([*argv, "--out", str(out), "--overwrite"]) == 0  # --overwrite replaces it, once complete
+    assert sorted(p.name for p in out.iterdir()) == [f"{DATE}_drive_0001_sync_02", f"{DATE}_drive_0002_sync_02",
+                                                     "train.txt", "val.txt"]  # fmt: skip
+    assert fmt.read_split(out, "val") != ["my_sequence"]

@@ -468,6 +468,17 @@ def test_cli_synth_writes_a_dataset(tmp_path, capsys):
     assert fmt.list_frames(seq_dir) == [0, 1] and "wrote 1 sequences" in capsys.readouterr().out
 
 
+def test_cli_synth_never_clobbers(tmp_path, capsys):
+    """Finding 2 of issue 18: `synth` into a non-empty folder used to rewrite its train.txt."""
+    args = ["--sequences", "2", "--frames", "2", "--height", "24", "--width", "80", "--no-progress"]
+    (tmp_path / "train.txt").write_text("my_sequence\n")
+    assert cli.main(["synth", "--out", str(tmp_path), *args]) == 2
+    assert "not empty" in capsys.readouterr().err and sorted(p.name for p in tmp_path.iterdir()) == ["train.txt"]
+    assert fmt.read_split(tmp_path, "train") == ["my_sequence"]
+    assert cli.main(["synth", "--out", str(tmp_path), *args, "--overwrite"]) == 0
+    assert fmt.read_split(tmp_path, "train") == ["synth_0000_000"] and fmt.read_split(tmp_path, "val") == ["synth_0000_001"]
+
+
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples" / "synthetic"
 
 

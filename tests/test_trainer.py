@@ -92,7 +92,7 @@ def test_non_finite_loss_skips_the_step(data_root, tmp_path, monkeypatch):
     tr.fit()
     assert all(torch.equal(v, before[k]) for k, v in tr.model.state_dict().items())
     records = read_log(tmp_path / "log.jsonl")
-    assert [r["kind"] for r in records] == ["skip"] and records[0]["reason"] == "non-finite loss"
+    assert [r["kind"] for r in records] == ["skip"] and records[0]["reason"] == "non-finite loss (total=nan)"
     assert set(records[0]["terms"]) == {"p", "g", "s", "h"}
 
 
@@ -127,3 +127,59 @@ def test_an_empty_validation_split_means_no_validation(tmp_path):
     assert tr.val_set is None
     assert tr.fit() == {}
     assert not [r for r in read_log(tmp_path / "run" / "log.jsonl") if r["kind"] == "val"]
+
+
+def _tiny_argv(root, out):
+    sets = ["data.height=40", "data.width=64", "data.snippet_length=2", "data.val_split=none", "model.preset=lite",
+            "train.batch_size=1", "train.samples_per_epoch=1", "train.phases=[1]", f"data.root={root}"]
+    return ["train", "--no-progress", "--out", str(out), *[a for s in sets for a in ("--set", s)]]
+
+
+def test_train_never_clobbers_a_previous_run(data_root, tmp_path, capsys):
+    """Finding 3 of issue 18: `train --out DIR` on a finished run overwrote last.pt, config.yaml and mixed log.jsonl."""
+    from dacsac_lite.cli import main
+
+    out = tmp_path / "run"
+    argv = _tiny_argv(data_root, out) + ["--set", "train.epochs=[1, 0, 0]"]
+    assert main(argv) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert main(argv) == 2  # again, without --resume or --overwrite
+    err = capsys.readouterr().err
+    assert "not empty" in err and f"--resume {out / 'last.pt'}" in err and err.count("\n") == 1
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert main(argv + ["--resume", str(out / "last.pt")]) == 0  # continuing the run there is allowed
+    (out / "notes.txt").write_text("mine")
+    assert main(argv + ["--overwrite"]) == 0  # a new run: the old run's files go, the user's stay
+    steps = [r["global_step"] for r in read_log(out / "log.jsonl")]
+    assert steps == [1] and (out / "notes.txt").read_text() == "mine"
+
+
+def test_diverging_run_stops_with_one_line_and_keeps_the_last_good_checkpoint(data_root, tmp_path, capsys):
+    """Finding 5 of issue 18: lr=10 crashed at step 2 in an input check (height_prior must be one positive finite
+    number) with a traceback and no checkpoint; now the bad steps are skipped and logged, and the run stops."""
+    from dacsac_lite.cli import main
+
+    out = tmp_path / "run"
+    argv = _tiny_argv(data_root, out) + ["--set", "train.epochs=[20, 0, 0]", "--set", "train.lr=10"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("dacsac-lite: error: training diverged: 5 steps in a row skipped, the last at step 6")
+    assert "height_prior" in err and f"{out / 'last.pt'} (step 1)" in err and err.count("\n") == 1
+    log = read_log(out / "log.jsonl")
+    assert [r["kind"] for r in log] == ["train"] + ["skip"] * 5
+    assert all("height_prior" in r["reason"] for r in log[1:])
+    from dacsac_lite.train.checkpoint import load_checkpoint
+
+    assert load_checkpoint(out / "last.pt")["progress"]["global_step"] == 1  # not overwritten during the streak
+
+
+def test_a_loss_growing_by_orders_of_magnitude_warns(data_root, tmp_path):
+    """Finding 5 of issue 18: lr=0.1 diverged to a loss of 3.8e8 without a word."""
+    tr = Trainer(tiny(data_root, tmp_path, "train.phases=[1]", "train.epochs=[1, 0, 0]"))
+    tr._watch_loss({"phase": 1, "global_step": 1}, 2.0)
+    tr._watch_loss({"phase": 1, "global_step": 2}, 1.0)
+    tr._watch_loss({"phase": 1, "global_step": 3}, 999.0)  # < 1000 x the lowest: quiet
+    with pytest.warns(RuntimeWarning, match="step 4 .*loss 3.8e\\+08 is 3.8e\\+08 times the lowest"):
+        tr._watch_loss({"phase": 1, "global_step": 4}, 3.8e8)
+    tr._watch_loss({"phase": 1, "global_step": 5}, 4e8)  # once a phase
+    assert [r["kind"] for r in read_log(tmp_path / "log.jsonl")] == ["warn"]

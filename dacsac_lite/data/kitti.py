@@ -145,7 +145,15 @@ def read_velodyne(path: Path) -> np.ndarray:
     points = np.fromfile(path, dtype=np.float32)
     if points.size == 0 or points.size % 4:
         raise ValueError(f"malformed Velodyne scan {path}: {points.size} floats, expected a non-empty multiple of 4")
-    return points.reshape(-1, 4)
+    points = points.reshape(-1, 4)
+    if not np.isfinite(points).all():
+        raise ValueError(f"malformed Velodyne scan {path}: NaN or inf coordinates")
+    nonzero = np.flatnonzero(points.any(axis=1))  # a copy cut off and zero-filled ends in points 0 0 0 0
+    tail = len(points) - (int(nonzero[-1]) + 1 if len(nonzero) else 0)
+    if tail:
+        raise ValueError(f"damaged Velodyne scan {path}: its last {tail} of {len(points)} points are all zeros "
+                         "(a truncated, zero-filled file?)")
+    return points
 
 
 def depth_from_velodyne(

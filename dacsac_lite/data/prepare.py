@@ -5,7 +5,9 @@ Paper §4.1: "The input resolution is set to 832 x 256 for KITTI and Cityscapes,
 Open Dataset". Boxes are stored tight (from instance masks) or as detected; the paper's "random margin up to
 10 %" of the CSAC prior is drawn anew for every snippet by `SequenceFolder(box_margin=0.1)`.
 The datasets are registered downloads: these commands read them from the folders the user names and write
-the prepared copy elsewhere; nothing is downloaded and nothing of them ships with the project.
+the prepared copy elsewhere; nothing is downloaded and nothing of them ships with the project. The commands
+refuse a non-empty `--out` (unless `--overwrite`) and write into a fresh sibling folder that replaces `--out`
+only when it is complete (`outputs.staged_folder`): a failed run leaves nothing half-written there.
 
 A reader turns each source frame into a `Frame` (image, K, boxes, optional instance ids) at the source
 resolution, applies `crop_frame` / `resize_frame` (K and boxes follow the image, DESIGN §2), and writes it
@@ -31,6 +33,8 @@ import torch
 
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.boxes import boxes_from_instance_mask, crop_boxes, read_detections, scale_boxes
+from dacsac_lite.cli import fraction, positive_int
+from dacsac_lite.outputs import staged_folder
 
 PAPER_SIZE = {"kitti": (832, 256), "cityscapes": (832, 256), "waymo": (480, 320)}  # (width, height), §4.1
 
@@ -174,12 +178,18 @@ def write_splits(root: Path, sequences: list[str], val_fraction: float, seed: in
 # ----------------------------------------------------------------------------------------------
 
 
+def _inputs(args: argparse.Namespace) -> list[Path | None]:
+    """Every input path of a `prepare` command line (none may lie inside `--out`)."""
+    return [v for v in vars(args).values() if isinstance(v, Path) and v is not args.out]
+
+
 def _add_common(parser: argparse.ArgumentParser, dataset: str, val_fraction: float = 0.1) -> None:
     width, height = PAPER_SIZE[dataset]
-    parser.add_argument("--out", type=Path, required=True, help="folder of the prepared dataset")
-    parser.add_argument("--width", type=int, default=width, help=f"prepared width (paper: {width})")
-    parser.add_argument("--height", type=int, default=height, help=f"prepared height (paper: {height})")
-    parser.add_argument("--val-fraction", type=float, default=val_fraction, help="fraction of sequences in val.txt")
+    parser.add_argument("--out", type=Path, required=True, help="folder of the prepared dataset (new or empty)")
+    parser.add_argument("--overwrite", action="store_true", help="replace a non-empty --out (once the new one is complete)")
+    parser.add_argument("--width", type=positive_int, default=width, help=f"prepared width (paper: {width})")
+    parser.add_argument("--height", type=positive_int, default=height, help=f"prepared height (paper: {height})")
+    parser.add_argument("--val-fraction", type=fraction, default=val_fraction, help="fraction of sequences in val.txt")
     parser.add_argument("--seed", type=int, default=0, help="seed of the train/val split")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -192,12 +202,13 @@ def _add_boxes(parser: argparse.ArgumentParser, what: str) -> None:
 def _run_kitti(args: argparse.Namespace) -> int:
     from dacsac_lite.data import kitti
 
-    summary = kitti.prepare_kitti_raw(
-        args.raw, args.out, width=args.width, height=args.height, eigen_test=args.eigen_test,
-        static_frames=args.static_frames, test_scenes=args.test_scenes, detections=args.detections,
-        min_score=args.min_score, instances=args.instances, seed=args.seed,
-        depth=not args.no_depth, val_fraction=args.val_fraction, progress=not args.no_progress,
-    )  # fmt: skip
+    with staged_folder(args.out, args.overwrite, _inputs(args)) as out:
+        summary = kitti.prepare_kitti_raw(
+            args.raw, out, width=args.width, height=args.height, eigen_test=args.eigen_test,
+            static_frames=args.static_frames, test_scenes=args.test_scenes, detections=args.detections,
+            min_score=args.min_score, instances=args.instances, seed=args.seed,
+            depth=not args.no_depth, val_fraction=args.val_fraction, progress=not args.no_progress,
+        )  # fmt: skip
     print(summary)
     return 0
 
@@ -205,10 +216,11 @@ def _run_kitti(args: argparse.Namespace) -> int:
 def _run_kitti_odometry(args: argparse.Namespace) -> int:
     from dacsac_lite.data import kitti
 
-    summary = kitti.prepare_kitti_odometry(
-        args.root, args.out, sequences=args.sequences, width=args.width, height=args.height,
-        val_fraction=args.val_fraction, seed=args.seed, progress=not args.no_progress,
-    )  # fmt: skip
+    with staged_folder(args.out, args.overwrite, _inputs(args)) as out:
+        summary = kitti.prepare_kitti_odometry(
+            args.root, out, sequences=args.sequences, width=args.width, height=args.height,
+            val_fraction=args.val_fraction, seed=args.seed, progress=not args.no_progress,
+        )  # fmt: skip
     print(summary)
     return 0
 
@@ -216,10 +228,11 @@ def _run_kitti_odometry(args: argparse.Namespace) -> int:
 def _run_kitti_sceneflow(args: argparse.Namespace) -> int:
     from dacsac_lite.data import kitti
 
-    summary = kitti.prepare_kitti_sceneflow(
-        args.root, args.out, calib_root=args.calib, width=args.width, height=args.height,
-        val_fraction=args.val_fraction, seed=args.seed, progress=not args.no_progress,
-    )  # fmt: skip
+    with staged_folder(args.out, args.overwrite, _inputs(args)) as out:
+        summary = kitti.prepare_kitti_sceneflow(
+            args.root, out, calib_root=args.calib, width=args.width, height=args.height,
+            val_fraction=args.val_fraction, seed=args.seed, progress=not args.no_progress,
+        )  # fmt: skip
     print(summary)
     return 0
 
@@ -227,11 +240,12 @@ def _run_kitti_sceneflow(args: argparse.Namespace) -> int:
 def _run_cityscapes(args: argparse.Namespace) -> int:
     from dacsac_lite.data import cityscapes
 
-    summary = cityscapes.prepare_cityscapes(
-        args.root, args.out, split=args.split, width=args.width, height=args.height, detections=args.detections,
-        min_score=args.min_score, seed=args.seed, val_fraction=args.val_fraction,
-        progress=not args.no_progress,
-    )  # fmt: skip
+    with staged_folder(args.out, args.overwrite, _inputs(args)) as out:
+        summary = cityscapes.prepare_cityscapes(
+            args.root, out, split=args.split, width=args.width, height=args.height, detections=args.detections,
+            min_score=args.min_score, seed=args.seed, val_fraction=args.val_fraction,
+            progress=not args.no_progress,
+        )  # fmt: skip
     print(summary)
     return 0
 
@@ -239,10 +253,11 @@ def _run_cityscapes(args: argparse.Namespace) -> int:
 def _run_waymo(args: argparse.Namespace) -> int:
     from dacsac_lite.data import waymo
 
-    summary = waymo.prepare_waymo(
-        args.root, args.out, width=args.width, height=args.height, depth=not args.no_depth,
-        val_fraction=args.val_fraction, seed=args.seed, progress=not args.no_progress,
-    )  # fmt: skip
+    with staged_folder(args.out, args.overwrite, _inputs(args)) as out:
+        summary = waymo.prepare_waymo(
+            args.root, out, width=args.width, height=args.height, depth=not args.no_depth,
+            val_fraction=args.val_fraction, seed=args.seed, progress=not args.no_progress,
+        )  # fmt: skip
     print(summary)
     return 0
 

@@ -50,8 +50,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from dacsac_lite.cli import positive_int
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.boxes import add_random_margin
+from dacsac_lite.outputs import staged_folder
 
 # KITTI raw camera 02 (2011_09_26): focal length and principal point at 1242 x 375 pixels.
 KITTI_SIZE = (375, 1242)
@@ -1043,7 +1045,8 @@ def write_dataset(
 
 def _synth_command(args: argparse.Namespace) -> int:
     size = (args.sequences, args.frames, args.height, args.width)
-    names = write_dataset(Path(args.out), *size, args.seed, gt_dtype=args.gt_dtype, progress=not args.no_progress)
+    with staged_folder(Path(args.out), args.overwrite) as out:  # a non-empty --out only with --overwrite
+        names = write_dataset(out, *size, args.seed, gt_dtype=args.gt_dtype, progress=not args.no_progress)
     print(f"wrote {len(names)} sequences of {args.frames} frames ({args.width}x{args.height}) to {args.out}")
     return 0
 
@@ -1051,11 +1054,12 @@ def _synth_command(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     """Add `dacsac-lite synth`."""
     p = subparsers.add_parser("synth", help="render a synthetic driving dataset with ground truth")
-    p.add_argument("--out", required=True, help="output folder (prepared-sequence format)")
-    p.add_argument("--sequences", type=int, default=8, help="number of sequences")
-    p.add_argument("--frames", type=int, default=20, help="frames per sequence")
-    p.add_argument("--height", type=int, default=128)
-    p.add_argument("--width", type=int, default=416)
+    p.add_argument("--out", required=True, help="output folder (prepared-sequence format; new or empty)")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out (once the new one is complete)")
+    p.add_argument("--sequences", type=positive_int, default=8, help="number of sequences")
+    p.add_argument("--frames", type=positive_int, default=20, help="frames per sequence")
+    p.add_argument("--height", type=positive_int, default=128)
+    p.add_argument("--width", type=positive_int, default=416)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--gt-dtype", choices=["float32", "float16"], default="float32", help="float type of depth/flow/residual files"

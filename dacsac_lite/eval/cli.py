@@ -2,9 +2,11 @@
 
 File formats:
 - depth: predictions `.npy` [N,H,W] depth (or disparity with `--disparity`), or `.npz` holding `depth` or
-  `disp`; ground truth `.npz` with `data` = the N ground-truth depth maps (Monodepth2's `gt_depths.npz`, an object
-  array of [H,W] maps in metres, 0 = no measurement; it is a pickled array, so it must be a file you trust);
-  optional `--obj-masks` `.npz` with `data` = N object masks [H,W] at ground-truth size (Table 2's "obj").
+  `disp`; ground truth `.npz` with `data` [N,H,W] or `data_0000`, `data_0001`, ... = the N ground-truth depth
+  maps [H,W] in metres, 0 = no measurement (`prepare kitti --eigen-test` writes `depth_0000`, ..., also read);
+  optional `--obj-masks` `.npz` with `data` (or `data_0000`, ...) = N object masks [H,W] at ground-truth size
+  (Table 2's "obj"). Files are read without unpickling: Monodepth2's `gt_depths.npz` holds a pickled object
+  array, which is refused; store its maps as `data_0000`, ... once, in a Python you trust the file in.
 - sceneflow: `--pred DIR` with `disp_0/`, `disp_1/`, `flow/` KITTI PNGs against the KITTI 2015 `training/`
   folder (`disp_occ_0/`, `disp_occ_1/`, `flow_occ/`, `obj_map/`), file names as the ground truth's.
 - motionseg: `--pred DIR` of PNG masks (> 0 = object), `--gt DIR` of instance masks (PNG id maps or VIS-style
@@ -34,14 +36,37 @@ def format_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _load_npz_list(path: Path, key: str) -> list[np.ndarray]:
+def _numbered(files: list[str], key: str) -> list[str]:
+    """The names `key_0`, `key_1`, ... among `files`, in numeric order."""
+    names = [k for k in files if k.startswith(f"{key}_") and k[len(key) + 1 :].isdigit()]
+    return sorted(names, key=lambda k: int(k[len(key) + 1 :]))
+
+
+def _load_npz_list(path: Path, keys: tuple[str, ...] = ("data",)) -> list[np.ndarray]:
+    """The maps of `.npz` file `path`: array `key` [N,H,W] or arrays `key_0000`, `key_0001`, ... (any sizes),
+    for the first of `keys` the file has.
+
+    Never unpickles: an object array (Monodepth2's `gt_depths.npz`) is refused, since loading one can run code.
+    """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"missing file: {path}")
-    with np.load(path, allow_pickle=True, encoding="latin1") as data:
-        if key not in data.files:
-            raise ValueError(f"{path} has no array '{key}' (found {data.files})")
-        return [np.asarray(a) for a in data[key]]
+    with np.load(path, allow_pickle=False) as data:
+        key = next((k for k in keys if k in data.files or _numbered(data.files, k)), None)
+        if key is None:
+            raise ValueError(f"{path} has no array '{keys[0]}' or '{keys[0]}_0000', ... (found {data.files})")
+        try:
+            if key in data.files:
+                return [np.asarray(a) for a in data[key]]
+            return [data[k] for k in _numbered(data.files, key)]
+        except ValueError as err:
+            if "allow_pickle" not in str(err):
+                raise
+            raise ValueError(
+                f"{path}: '{key}' is a pickled object array, which dacsac-lite never loads (unpickling can run "
+                f"code); store the maps as arrays '{key}_0000', '{key}_0001', ... (np.savez(out, **{{f'{key}_{{i:04d}}': m "
+                f"for i, m in enumerate(maps)}}), in a Python you trust the file in)"
+            ) from None
 
 
 def load_depth_predictions(path: Path, disparity: bool = False) -> list[np.ndarray]:
@@ -73,8 +98,8 @@ def load_depth_predictions(path: Path, disparity: bool = False) -> list[np.ndarr
 
 def run_depth(args: argparse.Namespace) -> dict:
     preds = load_depth_predictions(args.pred, args.disparity)
-    gts = _load_npz_list(args.gt, "data")
-    obj = _load_npz_list(args.obj_masks, "data") if args.obj_masks else None
+    gts = _load_npz_list(args.gt, ("data", "depth"))
+    obj = _load_npz_list(args.obj_masks) if args.obj_masks else None
     result = depth.evaluate_depth(gts, preds, args.protocol, not args.no_median_scaling, obj)
     out = {"protocol": args.protocol, "num_images": result.num_images, "all": result.all, "obj": result.obj,
            "scale_median": float(np.median(result.scales)),

@@ -45,6 +45,7 @@ DAM_POSITIONS = {
 }
 OUTPUT_SCALE = 0.01
 FIELD_INIT_SCALE = 0.01
+REFINE_MIN_CHANNELS = 4  # Gordon et al. 2019: each refinement tower has max(4, feature channels) channels
 
 
 def check_depth_input(name: str, depth: torch.Tensor, like: torch.Tensor) -> None:
@@ -117,9 +118,9 @@ class EgoDecoder(nn.Module):
 class RefineBlock(nn.Module):
     """Gordon et al. 2019 `_refine_motion_field`: field [B,3,h,w] + feature [B,c,H,W] -> refined field [B,3,H,W]."""
 
-    def __init__(self, feature_channels: int) -> None:
+    def __init__(self, feature_channels: int, min_channels: int = REFINE_MIN_CHANNELS) -> None:
         super().__init__()
-        c_in, c_out = feature_channels + 3, max(4, feature_channels)
+        c_in, c_out = feature_channels + 3, max(min_channels, feature_channels)
         self.tower_a = nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.ReLU(inplace=True))
         self.tower_b = nn.Sequential(
             nn.Conv2d(c_in, c_out, 3, padding=1),
@@ -139,12 +140,14 @@ class RefineBlock(nn.Module):
 class ResidualDecoder(nn.Module):
     """O_psi: encoder features (input, 1/2, .., 1/32) -> raw residual translation field [B,3,H,W]."""
 
-    def __init__(self, input_channels: int, encoder_channels: tuple[int, ...]) -> None:
+    def __init__(
+        self, input_channels: int, encoder_channels: tuple[int, ...], min_channels: int = REFINE_MIN_CHANNELS
+    ) -> None:
         super().__init__()
         self.coarse = nn.Conv2d(encoder_channels[-1], 3, 1, bias=False)  # mofconv_0
         shrink_(self.coarse)
         scales = (input_channels,) + tuple(encoder_channels)  # full, 1/2, 1/4, .., 1/32
-        self.refine = nn.ModuleList(RefineBlock(c) for c in reversed(scales))
+        self.refine = nn.ModuleList(RefineBlock(c, min_channels) for c in reversed(scales))
 
     def forward(self, features: list[torch.Tensor]) -> torch.Tensor:
         """features [x (input), f0 (1/2), .., f4 (1/32)] -> [B,3,H,W] at the input's resolution."""
@@ -161,7 +164,8 @@ class MotionNet(nn.Module):
     second encoder for the residual mode (the paper's Table 2 ablation; DAM modules, if any, still give
     each mode its own block). `pretrained`: optional torchvision resnet18 checkpoint for the encoder(s).
     `residual_scale`: the factor of the residual field's output (`raw * residual_scale * d_mean`), 0.01 as
-    the ego translation by default.
+    the ego translation by default. `refine_channels`: the least width of the residual decoder's refinement
+    towers (Gordon et al.: `max(4, feature channels)`; wider lets the fine blocks draw sharp object edges).
     """
 
     def __init__(
@@ -171,10 +175,13 @@ class MotionNet(nn.Module):
         shared_encoder: bool = True,
         pretrained: str | Path | None = None,
         residual_scale: float = OUTPUT_SCALE,
+        refine_channels: int = REFINE_MIN_CHANNELS,
     ) -> None:
         super().__init__()
         if not residual_scale > 0:
             raise ValueError(f"residual_scale must be positive, got {residual_scale}")
+        if isinstance(refine_channels, bool) or not isinstance(refine_channels, int) or refine_channels < 1:
+            raise ValueError(f"refine_channels must be a positive integer, got {refine_channels!r}")
         self.residual_scale = residual_scale
         if dam_position not in DAM_POSITIONS:
             raise ValueError(f"dam_position must be one of {sorted(DAM_POSITIONS)}, got {dam_position!r}")
@@ -193,7 +200,7 @@ class MotionNet(nn.Module):
             {name.replace(".", "_"): DAM(layer_channels[name.split(".")[0]]) for name in DAM_POSITIONS[dam_position]}
         )
         self.ego_decoder = EgoDecoder(channels[-1], mult)
-        self.residual_decoder = ResidualDecoder(8, channels)
+        self.residual_decoder = ResidualDecoder(8, channels, refine_channels)
 
     def encode(self, x: torch.Tensor, mode: str) -> list[torch.Tensor]:
         """M_omega in `mode`: normalised input [B,8,H,W] -> [x, f0 (1/2), .., f4 (1/32)], DAM(mode) applied."""

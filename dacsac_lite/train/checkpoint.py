@@ -11,10 +11,20 @@ checkpoint `optimizer` (state dict), `progress` (`phase`, `epoch`, `step` (in th
 `global_step`, `done`) and `rng` (`python`, `numpy`, `torch`, `cuda`). A weights-only checkpoint
 (`half=True` stores floating tensors as fp16, e.g. the committed pretrained one) has no optimiser,
 progress or RNG and can initialise or evaluate networks, not resume a run.
+
+`checksum` is the SHA-256 of every tensor of the checkpoint (`tensor_checksum`), checked on load: a file
+whose bytes changed (a bad disk, a broken copy) is refused instead of running with damaged weights.
+Checkpoints written before the checksum existed have none and load as before.
+
+Writing is atomic and durable: the payload goes to a temporary file that is flushed and fsync'ed, then
+renamed over the target and the folder is fsync'ed. Without the fsyncs a power loss shortly after the
+rename can leave the new name pointing at a file whose data never reached the disk (zero-length or
+zero-filled on ext4/XFS with delayed allocation): both the old and the new checkpoint lost.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import random
 from pathlib import Path
@@ -56,6 +66,38 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def tensor_checksum(obj: Any) -> str:
+    """SHA-256 (hex) over every tensor in nested dicts / lists / tuples: its path, dtype, shape and bytes."""
+    digest = hashlib.sha256()
+
+    def visit(path: str, value: Any) -> None:
+        if isinstance(value, torch.Tensor):
+            t = value.detach().cpu().contiguous()
+            digest.update(f"{path}|{t.dtype}|{list(t.shape)}|".encode())
+            digest.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(value, dict):
+            for k in sorted(value, key=str):
+                visit(f"{path}/{k}", value[k])
+        elif isinstance(value, (list, tuple)):
+            for i, v in enumerate(value):
+                visit(f"{path}/{i}", v)
+
+    visit("", obj)
+    return digest.hexdigest()
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename in `folder` durable (POSIX; a no-op where folders cannot be opened, e.g. Windows)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _half(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
 
@@ -82,11 +124,19 @@ def save_checkpoint(
     }
     if progress is not None:
         payload.update(optimizer=optimizer.state_dict(), progress=dict(progress), rng=rng_state())
+    payload["checksum"] = tensor_checksum(payload)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_folder(path.parent)
     return path
 
 
@@ -103,6 +153,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path} is not a dacsac-lite checkpoint (no '{FORMAT}' format tag)")
     if ckpt.get("version") != VERSION:
         raise ValueError(f"{path} has checkpoint version {ckpt.get('version')}, this code reads version {VERSION}")
+    stored = ckpt.pop("checksum", None)  # None: written before checksums existed
+    if stored is not None and stored != tensor_checksum(ckpt):
+        raise ValueError(f"{path} is damaged: its tensors do not match the checksum stored with them")
     return ckpt
 
 

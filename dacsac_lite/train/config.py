@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,7 @@ class ModelConfig:
     imagenet_weights: str | None = None  # torchvision-format ResNet18 state dict file, never downloaded
     inverse_consistent_ego: bool = True  # one motion and its inverse from both ego calls (`pipeline.inverse_consistent_poses`)
     residual_scale: float = 0.01  # residual field = raw output x this x the pair's depth scale (`nets.motion`)
+    refine_channels: int = 4  # least width of the residual decoder's refinement towers (Gordon et al.: 4)
     height_prior: float = DEFAULT_HEIGHT_PRIOR  # initial object height of L_h (depth units)
     learn_height_prior: bool = True  # the height prior is a parameter trained with DepthNet
     splat_upscale: int = DEFAULT_SPLAT_UPSCALE  # sub-pixel samples per side of the stage-1 forward warp
@@ -119,9 +121,29 @@ RUNTIME_FIELDS = frozenset(
 )
 
 
+def _non_finite(values: dict[str, Any]) -> list[str]:
+    """Dotted keys of the NaN / inf numbers in nested dicts and lists."""
+    bad = []
+    for key, value in values.items():
+        items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+        if isinstance(value, float) and not math.isfinite(value):
+            bad.append(key)
+        bad += [f"{key}.{k}" for k in _non_finite({str(k): v for k, v in items})]
+    return bad
+
+
 def validate(cfg: Config) -> None:
     """Raise ValueError for settings no run can use."""
     t, d = cfg.train, cfg.data
+    bad = _non_finite(to_dict(cfg))
+    if bad:
+        raise ValueError(f"config values must be finite numbers; NaN or inf in {', '.join(bad)}")
+    counts = {"train.log_every": (t.log_every, 1), "train.checkpoint_every": (t.checkpoint_every, 0),
+              "train.val_every": (t.val_every, 0), "train.val_snippets": (t.val_snippets, 0),
+              "train.num_threads": (t.num_threads, 0), "data.num_workers": (d.num_workers, 0)}
+    for key, (value, least) in counts.items():
+        if value < least:
+            raise ValueError(f"{key} must be an integer >= {least}, got {value}")
     if not t.phases or any(p not in (1, 2, 3) for p in t.phases) or t.phases != sorted(set(t.phases)):
         raise ValueError(f"train.phases must be increasing phase numbers from {{1, 2, 3}}, got {t.phases}")
     if len(t.epochs) != 3 or any(e < 0 for e in t.epochs):
@@ -185,8 +207,9 @@ def _coerce(name: str, kind: str, value: Any) -> Any:
             return float(value)
         except ValueError:
             pass
-    elif target is int and isinstance(value, int) and not isinstance(value, bool):
-        return value
+    elif target is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
     elif isinstance(value, target):
         return value
     raise ValueError(f"{name} must be of type {kind}, got {value!r}")
@@ -224,8 +247,18 @@ def apply_overrides(values: dict[str, Any], overrides: list[str]) -> dict[str, A
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise ValueError(f"override {item!r}: {part!r} is not a section")
-        node[path[-1]] = yaml.safe_load(raw)
+        try:
+            node[path[-1]] = yaml.safe_load(raw)
+        except yaml.YAMLError as err:
+            raise ValueError(f"override {item!r}: the value is not valid YAML ({_yaml_problem(err)})") from None
     return values
+
+
+def _yaml_problem(err: yaml.YAMLError) -> str:
+    """A YAML error in one line, without PyYAML's `"<unicode string>"` source name."""
+    mark = getattr(err, "problem_mark", None)
+    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+    return f"{problem} at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else problem
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
@@ -235,10 +268,26 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"config file not found: {path}")
-        values = yaml.safe_load(path.read_text()) or {}
+        try:
+            values = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as err:
+            raise ValueError(f"config file {path} is not valid YAML: {_yaml_problem(err)}") from None
         if not isinstance(values, dict):
             raise ValueError(f"config file {path} must hold a mapping of sections, got {type(values).__name__}")
-    return from_dict(apply_overrides(values, overrides or []))
+    merged = apply_overrides(values, overrides or [])
+    try:
+        return from_dict(merged)
+    except ValueError as err:
+        raise ValueError(f"{_source(values, path, overrides or [])}: {err}") from None
+
+
+def _source(values: dict[str, Any], path: Path | None, overrides: list[str]) -> str:
+    """Where a bad config value comes from: the file (if it alone fails) or the `--set` overrides."""
+    try:
+        from_dict(values)
+    except ValueError:
+        return f"config file {path}" if path is not None else "config"
+    return f"--set {' '.join(overrides)}" if overrides else "config"
 
 
 def save_config(cfg: Config, path: str | Path) -> None:

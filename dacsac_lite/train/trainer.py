@@ -7,13 +7,20 @@ One phase (`run_phase`) = a fresh Adam over the parameters the phase trains (`ph
     total, terms = objective(outputs, batch, phase.weights)              # Eq. 6 (`TrainingObjective`)
     backward, optional gradient clipping, Adam step                      # skipped if loss/gradient not finite
 
+A step is skipped (and logged as a `skip` record naming the term) when its loss or gradient is not finite, or
+when the forward pass meets NaN / inf (an input check of the networks or losses: parameters that a diverging
+step broke). `max_bad_steps` skipped steps in a row stop the run with `TrainingDiverged`, naming the step and
+the term; no checkpoint or validation runs during such a streak, so the last checkpoint is the last good one.
+A loss `DIVERGENCE_FACTOR` times the lowest of its phase warns (`RuntimeWarning` and a `warn` record), once
+a phase.
+
 Reproducibility: data order comes from `EpochBatchSampler` (seeded, position checkpointed), augmentation
 from the dataset's per-item generators, every global random state is checkpointed, and validation runs
 inside `torch.random.fork_rng` so it changes nothing. Hence on the CPU a run interrupted and resumed
 (`Trainer(cfg, resume=path).fit()`) ends with exactly the weights of the uninterrupted run.
 
 Outputs in `train.out_dir`: `config.yaml`, `log.jsonl` (`runlog.RunLog`), `last.pt` (latest checkpoint),
-`phase<N>.pt` (end of each phase).
+`phase<N>.pt` (end of each phase). `prepare_run_folder` keeps a new run out of a folder that holds anything.
 """
 
 from __future__ import annotations
@@ -21,6 +28,8 @@ from __future__ import annotations
 import contextlib
 import math
 import random
+import shutil
+import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -34,6 +43,7 @@ from tqdm.auto import tqdm
 from dacsac_lite.data.folders import SequenceFolder, collate_snippets
 from dacsac_lite.nets import DepthNet, MotionNet
 from dacsac_lite.objective import LossOptions, objective, ramped_weights
+from dacsac_lite.outputs import UsageError, is_empty
 from dacsac_lite.pipeline import DacsacModel, oracle_overrides
 from dacsac_lite.train.checkpoint import check_config, load_checkpoint, load_model, save_checkpoint, set_rng_state
 from dacsac_lite.train.config import Config, from_dict, save_config
@@ -44,6 +54,38 @@ from dacsac_lite.train.sampler import EpochBatchSampler
 from dacsac_lite.train.validation import evenly_spaced_batches, to_device, validate
 
 EPOCH_STRIDE = 1000  # data epoch of (phase p, epoch e) = p * EPOCH_STRIDE + e: new draws in every phase
+MAX_BAD_STEPS = 5  # skipped (non-finite) steps in a row that stop a run
+DIVERGENCE_FACTOR = 1e3  # a loss this many times the lowest of its phase warns
+RUN_FILES = frozenset({"config.yaml", "log.jsonl", "last.pt", "phase1.pt", "phase2.pt", "phase3.pt", "tensorboard"})
+
+
+class TrainingDiverged(RuntimeError):
+    """`max_bad_steps` optimiser steps in a row were skipped: the loss, its gradient or the forward went non-finite."""
+
+
+def prepare_run_folder(out_dir: str | Path, resume: str | Path | None = None, overwrite: bool = False) -> None:
+    """Keep a run from clobbering `out_dir`: UsageError if it is not empty, unless `resume` lies in it (the
+    run continues) or `overwrite` (a previous run's files, `RUN_FILES`, are removed; other files stay)."""
+    out = Path(out_dir)
+    if is_empty(out) or (resume is not None and Path(resume).resolve().parent == out.resolve()):
+        return
+    if not out.is_dir():
+        raise UsageError(f"training output folder {out} is a file")
+    if not overwrite:
+        hint = f"continue it with --resume {out / 'last.pt'}, " if (out / "last.pt").is_file() else ""
+        raise UsageError(f"training output folder {out} is not empty; {hint}choose a new --out, or pass --overwrite "
+                         "to start a new run there (removes the old run's checkpoints and log)")
+    for name in RUN_FILES:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+
+
+def is_non_finite_error(err: ValueError) -> bool:
+    """True for the input checks of the networks, losses and geometry that meet NaN / inf (or a broken parameter)."""
+    return "NaN or inf" in str(err) or "finite" in str(err)
 
 
 def build_model(cfg: Config) -> DacsacModel:
@@ -51,7 +93,8 @@ def build_model(cfg: Config) -> DacsacModel:
     m = cfg.model
     depth = DepthNet(preset=m.preset, pretrained=m.imagenet_weights)
     motion = MotionNet(preset=m.preset, dam_position=m.dam_position, shared_encoder=m.shared_encoder,
-                       pretrained=m.imagenet_weights, residual_scale=m.residual_scale)
+                       pretrained=m.imagenet_weights, residual_scale=m.residual_scale,
+                       refine_channels=m.refine_channels)
     return DacsacModel(
         depth, motion, preset=m.preset, height_prior=m.height_prior, learn_height_prior=m.learn_height_prior,
         splat_upscale=m.splat_upscale, inconsistency_threshold=m.inconsistency_threshold,
@@ -135,6 +178,11 @@ class Trainer:
         self.out_dir = Path(cfg.train.out_dir)
         self.progress: dict[str, Any] = {"phase": cfg.train.phases[0], "epoch": 0, "step": 0, "global_step": 0, "done": []}
         self.last_metrics: dict[str, float] = {}
+        self.max_bad_steps = MAX_BAD_STEPS
+        self.bad_steps = 0  # skipped steps in a row
+        self.last_checkpoint: tuple[Path, int] | None = None  # (path, global step) of the latest checkpoint
+        self._lowest_loss: dict[int, float] = {}  # phase -> lowest loss so far
+        self._warned: set[int] = set()  # phases whose diverging loss was reported
         self._resume_state: dict[str, Any] | None = None
         if resume is not None or init is not None:
             ckpt = load_checkpoint(resume if resume is not None else init)
@@ -165,14 +213,16 @@ class Trainer:
 
         Returns the metrics of the last validation (empty without a validation split).
         """
-        if self.progress["global_step"] == 0 and not self.progress["done"]:
-            self._validate(self.cfg.train.phases[0])
-        for index in self.cfg.train.phases:
-            if index in self.progress["done"]:
-                continue
-            if not self.run_phase(index, max_steps):
-                break
-        self.log.close()
+        try:
+            if self.progress["global_step"] == 0 and not self.progress["done"]:
+                self._validate(self.cfg.train.phases[0])
+            for index in self.cfg.train.phases:
+                if index in self.progress["done"]:
+                    continue
+                if not self.run_phase(index, max_steps):
+                    break
+        finally:
+            self.log.close()
         return self.last_metrics
 
     def run_phase(self, index: int, max_steps: int | None = None) -> bool:
@@ -252,26 +302,37 @@ class Trainer:
         """
         batch = to_device(batch, self.device)
         buffers = {name: b.clone() for name, b in self.model.named_buffers()}
-        with self._autocast():
-            total, terms = net(batch, phase)
+        reason = None
+        try:
+            with self._autocast():
+                total, terms = net(batch, phase)
+        except ValueError as err:  # an input check met NaN / inf: parameters a diverging step broke
+            if not is_non_finite_error(err):
+                raise
+            reason = "non-finite forward: " + " ".join(str(err).split())
+            total, terms = torch.full((), math.nan, device=self.device), {}
         record = {"phase": phase.index, "epoch": self.progress["epoch"], "global_step": self.progress["global_step"] + 1}
         values = {k: float(v.detach()) for k, v in terms.items()}
-        reason = None
         if not all_finite(total, self.dist):
-            reason = "non-finite loss"
+            bad = [f"{k}={v}" for k, v in values.items() if not math.isfinite(v)]
+            reason = reason or f"non-finite loss ({', '.join(bad) or 'total=' + str(float(total.detach()))})"
         else:
             total.backward()
             grads = [p.grad for p in params if p.grad is not None]
             norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros(())
             if not torch.isfinite(norm):
-                reason = "non-finite gradient"
+                names = {id(p): n for n, p in self.model.named_parameters()}
+                bad = [names.get(id(p), "?") for p in params if p.grad is not None and not torch.isfinite(p.grad).all()]
+                reason = f"non-finite gradient (of {', '.join(bad[:3]) or 'the total'})"
         if reason is not None:
             optimizer.zero_grad(set_to_none=True)
             with torch.no_grad():
                 for name, b in self.model.named_buffers():
                     b.copy_(buffers[name])
             self.log.write("skip", **record, reason=reason, terms=values)
+            self._count_bad_step(record, reason)
             return None
+        self.bad_steps = 0
         if self.cfg.train.grad_clip > 0:
             torch.nn.utils.clip_grads_with_norm_(params, self.cfg.train.grad_clip, norm)
         optimizer.step()
@@ -279,7 +340,32 @@ class Trainer:
         loss = float(total.detach())
         if record["global_step"] % self.cfg.train.log_every == 0:
             self.log.write("train", **record, loss=loss, terms=values, grad_norm=float(norm), lr=optimizer.param_groups[0]["lr"])
+        self._watch_loss(record, loss)
         return loss
+
+    def _count_bad_step(self, record: dict, reason: str) -> None:
+        """Count a skipped step; `max_bad_steps` in a row raise TrainingDiverged naming the step and the term."""
+        self.bad_steps += 1
+        if self.bad_steps < self.max_bad_steps:
+            return
+        kept = (f"the last checkpoint, {self.last_checkpoint[0]} (step {self.last_checkpoint[1]}), was written before "
+                "the first skipped step" if self.last_checkpoint else "no checkpoint was written")
+        raise TrainingDiverged(
+            f"training diverged: {self.bad_steps} steps in a row skipped, the last at step {record['global_step']} "
+            f"(phase {record['phase']}): {reason}; {kept} (lower train.lr?)"
+        )
+
+    def _watch_loss(self, record: dict, loss: float) -> None:
+        """Warn (once a phase) when the loss is `DIVERGENCE_FACTOR` times the lowest of its phase so far."""
+        phase = record["phase"]
+        lowest = self._lowest_loss.setdefault(phase, loss)
+        if phase not in self._warned and lowest > 0 and loss > DIVERGENCE_FACTOR * lowest:
+            message = (f"step {record['global_step']} (phase {phase}): loss {loss:.3g} is {loss / lowest:.3g} times "
+                       f"the lowest of the phase ({lowest:.3g}); the run is diverging (lower train.lr?)")
+            warnings.warn(message, RuntimeWarning, stacklevel=2)
+            self.log.write("warn", **record, message=message)
+            self._warned.add(phase)
+        self._lowest_loss[phase] = min(lowest, loss)
 
     # ------------------------------------------------------------------------------------------
     # Validation and checkpoints
@@ -288,6 +374,8 @@ class Trainer:
     def _periodic(self, index: int, optimizer: torch.optim.Optimizer, end_of_epoch: bool) -> None:
         """Validate and checkpoint every `val_every` / `checkpoint_every` steps, or at epoch ends when those are 0."""
         t, step = self.cfg.train, self.progress["global_step"]
+        if self.bad_steps:  # the model may be broken: keep the last good checkpoint, validate nothing
+            return
         if (t.val_every == 0) == end_of_epoch and (end_of_epoch or step % t.val_every == 0):
             self._validate(index)
         if (t.checkpoint_every == 0) == end_of_epoch and (end_of_epoch or step % t.checkpoint_every == 0):
@@ -313,4 +401,5 @@ class Trainer:
         """Training checkpoint `out_dir/name` (rank 0 writes, every rank waits)."""
         if self.dist.is_main:
             save_checkpoint(self.out_dir / name, self.cfg, self.model, optimizer, self.progress)
+        self.last_checkpoint = (self.out_dir / name, self.progress["global_step"])
         barrier(self.dist)
