@@ -22,6 +22,7 @@ phase 2 (no L_mr) then `--steps` of phase 3, as the paper's scheme orders them. 
     python benchmarks/bench_motion_ladder.py --rung 1 --recipe --phase2-steps 400 --steps 200 --name recipe
     python benchmarks/bench_motion_ladder.py --rung 3 --phase2-steps 100 --steps 50 --name demo   # demo schedule
     python benchmarks/bench_motion_ladder.py --profile [--recipe]                        # no training
+    python benchmarks/bench_motion_ladder.py --recipe --diagnose runs/ladder/NAME/last.pt  # where the IoU is lost
     python benchmarks/bench_motion_ladder.py --quick                                     # smoke run
 
 Writes benchmarks/results/ladder/<name>.json (config overrides, every validation record, s/step).
@@ -54,6 +55,34 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
     rung 0, supervised fit (L2 to the true field)           0.52  0.88 0.31     0.50  0.95 0.29     0.41  0.96 0.31
 
     phase 2 R 400 steps, then phase 3 R 200 steps           400: 0.63 0.74 0.14  500: 0.46 0.79 0.18  600: 0.45 0.82 0.18
+
+    phase 2 R 600 steps, then phase 3 R (L_mr 0.2) 600 steps, --resume'd once (n1_recipe_600_600):
+        phase 2:  200: 0.82 0.56 0.12   400: 0.52 0.84 0.17   600: 0.55 0.86 0.14
+        phase 3: +100: 0.37 0.85 0.21  +200: 0.36 0.86 0.22  +400: 0.35 0.88 0.21  +600: 0.38 0.83 0.21
+    from its phase-2 weights, phase 3 R with lambda_mr 1.0     +100: 0.94 0.81 0.16    +200: 0.96 0.75 0.17
+    from its phase-2 weights, phase 3 R with lambda_ms 10      +100: 0.41 0.84 0.19    +200: 0.45 0.82 0.18
+    rung 0 with model.refine_channels 32 (wider fine blocks)    100: 0.62 0.82 0.33   200: 0.49 0.93 0.31
+                                                                300: 0.45 0.94 0.34   400: 0.68 0.95 0.30
+      (rung 0 as in the table, floor 0.3, same steps)           100: 0.72 0.75 0.39   200: 0.52 0.88 0.32
+                                                                300: 0.47 0.92 0.31   400: 0.50 0.95 0.30
+
+Where the moving IoU is lost (`--diagnose CKPT`, validation pairs (t+1, t), 67 moving cars):
+
+    checkpoint                          car cosine  |v| ratio  inlier share  fg not car  Eq.5 alive fg/bg  saturated fg/bg
+    rung 1, R 600 + phase 3 600         0.995       0.68       0.17          0.23        0.23 / 0.10       0.43 / 0.11
+    rung 0, supervised 600 steps        0.996       0.35       0.32          0.23        0.18 / 0.10       0.50 / 0.08
+
+(medians over cars; "fg not car": share of the boxes' Otsu foreground that is road or background; "alive":
+share of pixels where Eq. 5's gradient is at least 0.3 of its peak; "saturated": relative gap above 0.5,
+where the sigmoid is flat.) Each car's mean predicted vector points the right way and has two thirds of
+the true length, but only a sixth of the car's pixels lie within Eq. 3's 20 % of the best hypothesis: the
+field is a smooth blob over the box, highest at the car's centre (even the L2 fit draws one; its inliers
+form a ring where the blob crosses the refined magnitude). Eq. 5 cannot flatten it: its sigmoid passes a
+gradient only near the refined magnitude (23 % of the fg pixels, 10 % of the bg ones), a quarter of the
+fg set it raises is road under the car, a larger lambda_mr blows the field up (EPE ratio 0.94) and a larger
+lambda_ms blurs it further. Wider refinement blocks do not sharpen the supervised field either, so the
+fine decoder's width is not what limits it. Rung 1's IoU stays at 0.21-0.24 (must-show 0.6; CSAC on the
+true field 0.80, box alone 0.62): not reached.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 

@@ -126,3 +126,20 @@ def test_errors_name_the_file_or_the_override(tmp_path):
     bad.write_text("train:\n  lr: 1.0e-3\n")
     with pytest.raises(ValueError, match="^--set train.lr=.inf: .*train.lr"):
         load_config(bad, ["train.lr=.inf"])
+
+
+def test_a_field_added_later_keeps_old_checkpoints_loadable():
+    """A checkpoint saved before `model.refine_channels` existed keeps its fingerprint at the field's old value."""
+    from dacsac_lite.train.checkpoint import load_checkpoint
+    from dacsac_lite.train.config import from_dict
+
+    ckpt = load_checkpoint(Path(__file__).resolve().parents[1] / "data_samples" / "checkpoints" / "synthetic_lite.pt")
+    assert "refine_channels" not in ckpt["config"]["model"]
+    cfg = from_dict(ckpt["config"])
+    assert cfg.model.refine_channels == 4
+    assert model_fingerprint(cfg) == model_fingerprint(ckpt["config"]) == ckpt["model_fingerprint"]
+    assert run_fingerprint(cfg) == run_fingerprint(ckpt["config"])
+    assert config_differences(ckpt["config"], cfg) == []
+    wide = from_dict({**ckpt["config"], "model": {**ckpt["config"]["model"], "refine_channels": 32}})
+    assert model_fingerprint(wide) != model_fingerprint(ckpt["config"])
+    assert config_differences(ckpt["config"], wide) == ["model.refine_channels: 4 -> 32"]

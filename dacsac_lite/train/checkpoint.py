@@ -167,8 +167,8 @@ def check_config(ckpt: dict[str, Any], cfg: Config, resume: bool) -> None:
     """
     if resume and "progress" not in ckpt:
         raise CheckpointMismatch("this is a weights-only checkpoint: it can initialise networks, not resume a run")
-    key, current = ("run_fingerprint", run_fingerprint(cfg)) if resume else ("model_fingerprint", model_fingerprint(cfg))
-    if ckpt[key] != current:
+    fingerprint = run_fingerprint if resume else model_fingerprint
+    if fingerprint(ckpt["config"]) != fingerprint(cfg):  # recomputed: a checkpoint predating a field still fits
         diff = config_differences(ckpt["config"], cfg, only=None if resume else "model")
         what = "resume this run" if resume else "load these weights"
         raise CheckpointMismatch(

@@ -17,6 +17,7 @@ import dataclasses
 import hashlib
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -307,7 +308,20 @@ def flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+# Fields added after checkpoints were published, with the value the code had before them: at that value a
+# field is left out of the fingerprints (old checkpoints keep theirs) and a config without it reads as it.
+LEGACY_DEFAULTS: dict[str, Any] = {
+    "model.residual_scale": 0.01, "model.refine_channels": 4, "model.height_prior": 1.5, "model.learn_height_prior": True,
+    "model.splat_upscale": 2, "model.inconsistency_threshold": 0.1, "model.residual_in_boxes": False,
+    "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
+    "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
+    "loss.csac_relative_floor": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [], "loss.motion_normalization": "none",
+    "loss.ramp_steps": {}, "train.oracle": [],
+}
+
+
 def _digest(flat: dict[str, Any]) -> str:
+    flat = {k: v for k, v in flat.items() if k not in LEGACY_DEFAULTS or v != LEGACY_DEFAULTS[k]}
     return hashlib.sha256(json.dumps(flat, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -317,15 +331,20 @@ NOT_ARCHITECTURE = frozenset(
 )  # model fields that do not change which weights a model has
 
 
-def model_fingerprint(cfg: Config) -> str:
+def _flat_config(cfg: Config | Mapping[str, Any]) -> dict[str, Any]:
+    """A config (or one saved as nested dicts, e.g. a checkpoint's) as dotted keys, fields it predates at their old value."""
+    return {**LEGACY_DEFAULTS, **flatten(dict(cfg) if isinstance(cfg, Mapping) else to_dict(cfg))}
+
+
+def model_fingerprint(cfg: Config | Mapping[str, Any]) -> str:
     """Hash of the architecture fields (`model.*` except `NOT_ARCHITECTURE`): equal -> weights load."""
-    flat = {k: v for k, v in flatten(to_dict(cfg)).items() if k.startswith("model.") and k not in NOT_ARCHITECTURE}
+    flat = {k: v for k, v in _flat_config(cfg).items() if k.startswith("model.") and k not in NOT_ARCHITECTURE}
     return _digest(flat)
 
 
-def run_fingerprint(cfg: Config) -> str:
+def run_fingerprint(cfg: Config | Mapping[str, Any]) -> str:
     """Hash of every field that changes training results: equal -> a run can be resumed."""
-    return _digest({k: v for k, v in flatten(to_dict(cfg)).items() if k not in RUNTIME_FIELDS})
+    return _digest({k: v for k, v in _flat_config(cfg).items() if k not in RUNTIME_FIELDS})
 
 
 def config_differences(saved: dict[str, Any], cfg: Config, only: str | None = None) -> list[str]:
@@ -334,4 +353,5 @@ def config_differences(saved: dict[str, Any], cfg: Config, only: str | None = No
     keys = sorted((set(a) | set(b)) - RUNTIME_FIELDS)
     if only is not None:
         keys = [k for k in keys if k.startswith(f"{only}.")]
+    a, b = {**LEGACY_DEFAULTS, **a}, {**LEGACY_DEFAULTS, **b}
     return [f"{k}: {a.get(k, '<missing>')!r} -> {b.get(k, '<missing>')!r}" for k in keys if a.get(k) != b.get(k)]
