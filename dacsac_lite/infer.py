@@ -43,7 +43,7 @@ import argparse
 import json
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -55,20 +55,19 @@ from PIL import Image
 
 from dacsac_lite import viz
 from dacsac_lite.cli import positive_float, positive_int
-from dacsac_lite.csac import csac_loss, motion_segmentation
+from dacsac_lite.csac import motion_segmentation
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.boxes import crop_boxes, read_detections
 from dacsac_lite.data.folders import resize_item
 from dacsac_lite.data.synthetic import kitti_intrinsics
 from dacsac_lite.eval.odometry import chain_relative_poses, write_pose_file
-from dacsac_lite.pipeline import DacsacModel
-from dacsac_lite.train.checkpoint import load_checkpoint, load_model
-from dacsac_lite.train.config import Config, from_dict
+from dacsac_lite.pipeline import DacsacModel, segment
+from dacsac_lite.train.checkpoint import load_checkpoint
+from dacsac_lite.train.config import Config
 from dacsac_lite.train.phases import get_phase
-from dacsac_lite.train.trainer import build_model
+from dacsac_lite.train.trainer import model_from_checkpoint
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
-CSAC_SEED = 0  # the hypotheses of CSAC come from a generator with this seed: the same run, the same inliers
 CHUNK = 8  # frames (or frame pairs) per network call
 MOTION_PERCENTILE = 99.0  # the residual colour scale saturates at this percentile of |t_res| over the sequence
 NETWORK_UNITS = "net. units"  # label of monocular depth and motion: the network's own scale, not metres
@@ -204,29 +203,14 @@ def load_frames(
 # ----------------------------------------------------------------------------------------------
 
 
-def read_checkpoint(path: Path) -> tuple[dict, Config, bool]:
-    """(checkpoint, its config, whether its residual branch was trained).
+def residual_trained(ckpt: dict, cfg: Config) -> bool:
+    """Whether the checkpoint's residual branch was trained: a phase with it (2 or 3) was run.
 
-    The residual branch counts as trained when a phase with it (2 or 3) was run: the finished and
-    current phases of a training checkpoint, the configured phases of a weights-only one.
+    The finished and current phases of a training checkpoint, the configured phases of a weights-only one.
     """
-    ckpt = load_checkpoint(path)
-    cfg = from_dict(ckpt["config"])
-    cfg = replace(cfg, model=replace(cfg.model, imagenet_weights=None))  # the weights come from the checkpoint
     progress = ckpt.get("progress")
     phases = set(progress["done"]) | {progress["phase"]} if progress else set(cfg.train.phases)
-    return ckpt, cfg, any(get_phase(p).residual_enabled for p in phases)
-
-
-def trained_model(ckpt: dict, cfg: Config, device: torch.device) -> DacsacModel:
-    """The networks of `cfg.model` with the checkpoint's weights, in eval mode on `device`.
-
-    (`train.trainer.load_trained_model` would also open the ImageNet file the config was trained from,
-    which the machine running inference need not have; `read_checkpoint` drops it from the config.)
-    """
-    model = build_model(cfg)
-    load_model(ckpt, model)
-    return model.to(device).eval()
+    return any(get_phase(p).residual_enabled for p in phases)
 
 
 @torch.no_grad()
@@ -240,7 +224,6 @@ def predict(model: DacsacModel, frames: Frames, residual_enabled: bool, device: 
     depth = torch.cat([model.depth_net(images[i : i + CHUNK]) for i in range(0, T, CHUNK)])
     K = frames.K.to(device)
     ego, residual, inliers, moving = [], [], [], []
-    generator = torch.Generator(device).manual_seed(CSAC_SEED)
     for t0 in range(0, T - 1, CHUNK):
         ts = range(t0, min(t0 + CHUNK, T - 1))
         batch = {"images": torch.stack([images[t : t + 2] for t in ts]), "K": K.expand(len(ts), 3, 3)}
@@ -252,7 +235,7 @@ def predict(model: DacsacModel, frames: Frames, residual_enabled: bool, device: 
         residual.append(pair.residual)
         if frames.boxes is not None:
             boxes = [frames.boxes[t].to(device) for t in ts]
-            result = csac_loss(pair.residual, pair_depth[:, 0], boxes, generator=generator)
+            result = segment(pair.residual, pair_depth[:, 0], boxes)
             inliers.append(result.inlier_map)
             moving.append(motion_segmentation(result))
     return Predictions(
@@ -423,14 +406,15 @@ def run_infer(
     if max_frames is not None and (isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 1):
         raise ValueError(f"max_frames must be a positive integer (or None: every frame), got {max_frames!r}")
     dev = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else "cpu" if device == "auto" else device)
-    ckpt, cfg, residual_trained = read_checkpoint(checkpoint)
+    ckpt = load_checkpoint(checkpoint)
+    model, cfg = model_from_checkpoint(ckpt, dev)
+    trained = residual_trained(ckpt, cfg)
     frames = load_frames(input_path, (cfg.data.height, cfg.data.width), K_file, boxes, max_frames)
-    model = trained_model(ckpt, cfg, dev)
-    if residual and not residual_trained:
+    if residual and not trained:
         print("the checkpoint never trained the residual branch (phase 1 only): residual motion set to zero")
     print(f"{len(frames.names)} frames of {frames.input_size[1]}x{frames.input_size[0]} -> network "
           f"{cfg.data.width}x{cfg.data.height}; K from {frames.K_source}; boxes: {'yes' if boxes else 'no'}")
-    pred = predict(model, frames, residual and residual_trained, dev)
+    pred = predict(model, frames, residual and trained, dev)
     info = {"checkpoint": str(checkpoint), "input": str(input_path), "preset": cfg.model.preset}
     summary = write_outputs(frames, pred, Path(out), video, fps, info)
     print(f"wrote {out}: {', '.join(summary['files'])}, depth/, motion/" + (", inliers/" if boxes else ""))

@@ -81,6 +81,11 @@ class LossOptions:
     def __post_init__(self) -> None:
         check_loss_options(self)
 
+    def csac_options(self) -> dict[str, float | int | None]:
+        """The CSAC settings as `csac.csac_loss` keywords (alpha, beta, num_hypotheses, eps, relative_floor)."""
+        return {"alpha": self.csac_alpha, "beta": self.csac_beta, "num_hypotheses": self.csac_hypotheses,
+                "eps": self.csac_eps, "relative_floor": self.csac_relative_floor}
+
 
 def _finite(x) -> bool:
     """x is a real number (not a bool), neither NaN nor infinite."""
@@ -201,10 +206,7 @@ def objective(
         )
 
     def regularization() -> torch.Tensor:
-        return motion_regularization_loss(
-            residual, D2, _frame_boxes(batch, targets), alpha=options.csac_alpha, beta=options.csac_beta,
-            num_hypotheses=options.csac_hypotheses, eps=options.csac_eps, relative_floor=options.csac_relative_floor,
-        )
+        return motion_regularization_loss(residual, D2, _frame_boxes(batch, targets), **options.csac_options())
 
     terms_fn = {
         "p": photometric,

@@ -27,12 +27,14 @@ isolate the others: `"depth"` [B,S,1,H,W] (strictly positive), `"pose"` [B,S,4,4
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import torch
 import torch.nn as nn
 
+from dacsac_lite.csac import CSACResult, csac_loss
 from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
@@ -41,6 +43,7 @@ from dacsac_lite.nets import DepthNet, MotionNet
 OVERRIDE_KEYS = ("depth", "pose", "residual")
 DEFAULT_HEIGHT_PRIOR = 1.5  # metres: a typical car height, Struct2Depth's object class
 DEFAULT_SPLAT_UPSCALE = 2  # stage-1 forward warp: 2x2 samples per pixel close magnification holes
+CSAC_SEED = 0  # `segment` draws CSAC's hypotheses from a generator with this seed: the same inputs, the same inliers
 
 Pair = tuple[int, int]  # (i1, i2): indices in the snippet of the source I1 and the target I2
 
@@ -186,6 +189,28 @@ def inverse_consistent_poses(vectors: Mapping[Pair, torch.Tensor]) -> dict[Pair,
     return poses
 
 
+@contextmanager
+def evaluating(model: nn.Module) -> Iterator[nn.Module]:
+    """`model` with every submodule in eval mode inside the block; each gets its own mode back after it."""
+    modes = {m: m.training for m in model.modules()}
+    model.eval()
+    try:
+        yield model
+    finally:
+        for m, mode in modes.items():
+            m.train(mode)
+
+
+def segment(residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], **csac_options) -> CSACResult:
+    """Algorithm 1 on residual [B,3,H,W], depth [B,1,H,W] inside boxes (list of B [N,4]), hypotheses seeded `CSAC_SEED`.
+
+    `csac_options`: the keywords of `csac.csac_loss` (alpha, beta, num_hypotheses, eps, relative_floor).
+    The inlier map (`.inlier_map`, thresholded by `csac.motion_segmentation`) is the §4.4 segmentation.
+    """
+    generator = torch.Generator(residual.device).manual_seed(CSAC_SEED)
+    return csac_loss(residual, depth, boxes, generator=generator, **csac_options)
+
+
 class DacsacModel(nn.Module):
     """DepthNet + MotionNet and the two-stage forward of §3.1 (see the module docstring).
 
@@ -313,10 +338,24 @@ class DacsacModel(nn.Module):
         I_a, D_a = _frames(images, a_idx), _frames(depths, a_idx)
         vectors = self.motion_net.ego_vector(I_a, D_a, _frames(images, b_idx), _frames(depths, b_idx))
         maps = _split_maps(self.motion_net.attention_maps("ego"), len(ordered))
-        vec = dict(zip(ordered, vectors.chunk(len(ordered))))
+        return self._ego_poses(dict(zip(ordered, vectors.chunk(len(ordered))))), dict(zip(ordered, maps))
+
+    def _ego_poses(self, vectors: dict[Pair, torch.Tensor]) -> dict[Pair, torch.Tensor]:
+        """{(a, b): [B,6] ego vector} holding both orders of each pair -> {(a, b): T_a_to_b [B,4,4]}."""
         if not self.inverse_consistent_ego:
-            return {p: pose_vec2mat(v) for p, v in vec.items()}, dict(zip(ordered, maps))
-        return inverse_consistent_poses(vec), dict(zip(ordered, maps))
+            return {p: pose_vec2mat(v) for p, v in vectors.items()}
+        return inverse_consistent_poses(vectors)
+
+    def ego_motion(self, I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor) -> torch.Tensor:
+        """The model's camera motion T_a_to_b [B,4,4] (§3.2) from images [B,3,H,W] and depths [B,1,H,W].
+
+        Both decoder calls, `ego(a, b)` and `ego(b, a)`, combined as the forward pass combines them
+        (`inverse_consistent_poses`, or the first call alone when `inverse_consistent_ego` is off).
+        """
+        vectors = self.motion_net.ego_vector(torch.cat([I_a, I_b]), torch.cat([D_a, D_b]), torch.cat([I_b, I_a]),
+                                             torch.cat([D_b, D_a]))
+        ab, ba = vectors.chunk(2)
+        return self._ego_poses({(0, 1): ab, (1, 0): ba})[(0, 1)]
 
     def _residual(
         self,

@@ -7,7 +7,16 @@ from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.geometry import backproject, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import geometric_loss, motion_consistency_loss, photometric_loss
 from dacsac_lite.objective import LOSS_KEYS, LossOptions, objective
-from dacsac_lite.pipeline import DacsacModel, default_pairs, gt_residual_overrides, inverse_consistent_poses
+from dacsac_lite.csac import csac_loss
+from dacsac_lite.pipeline import (
+    CSAC_SEED,
+    DacsacModel,
+    default_pairs,
+    evaluating,
+    gt_residual_overrides,
+    inverse_consistent_poses,
+    segment,
+)
 from dacsac_lite.train.phases import LOSS_KEYS as PHASE_LOSS_KEYS
 from dacsac_lite.train.phases import get_phase
 
@@ -303,3 +312,40 @@ def test_the_model_switch_between_consistent_and_independent_ego_calls():
             p = model(batch, residual_enabled=False).pair(0, 1)
         product = p.T_1_to_2 @ p.T_2_to_1
         assert torch.allclose(product, torch.eye(4)[None], atol=1e-5) == consistent
+
+
+def test_evaluating_sets_eval_and_gives_each_module_its_own_mode_back():
+    model = DacsacModel(preset="lite")
+    model.depth_net.eval()  # a mixed state: the depth network frozen in eval, the rest training
+    with evaluating(model) as m:
+        assert m is model and not any(x.training for x in model.modules())
+    assert not model.depth_net.training and all(x.training for x in model.motion_net.modules())
+    with pytest.raises(RuntimeError), evaluating(model):
+        raise RuntimeError("the modes come back after an error too")
+    assert model.training and not model.depth_net.training
+
+
+def test_ego_motion_is_the_forward_pass_camera_motion():
+    """`ego_motion(I_a, D_a, I_b, D_b)` = the forward's T_a_to_b, for both ego settings."""
+    torch.manual_seed(0)
+    batch = _random_batch(B=2)
+    for consistent in (True, False):
+        model = DacsacModel(preset="lite", inverse_consistent_ego=consistent).eval()
+        with torch.no_grad():
+            out = model(batch, residual_enabled=False)
+            p = out.pair(1, 0)  # I1 = frame 1, I2 = frame 0: T_1_to_2 maps frame 1 to frame 0
+            I, D = batch["images"], out.depths
+            T_10 = model.ego_motion(I[:, 1], D[:, 1], I[:, 0], D[:, 0])
+            T_01 = model.ego_motion(I[:, 0], D[:, 0], I[:, 1], D[:, 1])
+        assert torch.allclose(T_10, p.T_1_to_2, atol=1e-6) and torch.allclose(T_01, p.T_2_to_1, atol=1e-6)
+        assert torch.allclose(T_10 @ T_01, torch.eye(4).expand(2, 4, 4), atol=1e-5) == consistent
+
+
+def test_segment_is_repeatable_and_is_csac_with_the_seeded_generator(world):
+    residual, depth, boxes = world.residual[1:2], world.depth[1:2], [world.boxes[1]]
+    a, b = segment(residual, depth, boxes), segment(residual, depth, boxes, relative_floor=0.0)
+    want = csac_loss(residual, depth, boxes, generator=torch.Generator().manual_seed(CSAC_SEED))
+    assert torch.equal(a.inlier_map, b.inlier_map) and torch.equal(a.inlier_map, want.inlier_map)
+    assert float(a.loss) == float(want.loss)
+    looser = segment(residual, depth, boxes, beta=0.5)
+    assert (looser.inlier_map > 0.5).sum() >= (a.inlier_map > 0.5).sum()

@@ -183,3 +183,20 @@ def test_a_loss_growing_by_orders_of_magnitude_warns(data_root, tmp_path):
         tr._watch_loss({"phase": 1, "global_step": 4}, 3.8e8)
     tr._watch_loss({"phase": 1, "global_step": 5}, 4e8)  # once a phase
     assert [r["kind"] for r in read_log(tmp_path / "log.jsonl")] == ["warn"]
+
+
+def test_one_loader_for_every_checkpoint_needs_no_imagenet_file(tmp_path):
+    """A checkpoint whose config names an ImageNet file loads where that file is missing (its weights are inside)."""
+    from dacsac_lite.train.checkpoint import load_checkpoint, save_checkpoint
+    from dacsac_lite.train.trainer import build_model, load_trained_model, model_from_checkpoint
+
+    cfg = load_config(None, ["model.preset=lite"])
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    named = load_config(None, ["model.preset=lite", f"model.imagenet_weights={tmp_path / 'gone.pth'}"])
+    path = save_checkpoint(tmp_path / "w.pt", named, model)
+    loaded, loaded_cfg = load_trained_model(path)
+    again, _ = model_from_checkpoint(load_checkpoint(path))
+    assert loaded_cfg.model.imagenet_weights is None and not loaded.training
+    for a, b, c in zip(model.state_dict().values(), loaded.state_dict().values(), again.state_dict().values()):
+        assert torch.equal(a, b) and torch.equal(a, c)

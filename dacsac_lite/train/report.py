@@ -20,7 +20,7 @@ from dacsac_lite import viz
 from dacsac_lite.csac import motion_segmentation
 from dacsac_lite.eval.motionseg import MIN_MOTION, moving_object_ious
 from dacsac_lite.objective import LossOptions
-from dacsac_lite.pipeline import DacsacModel
+from dacsac_lite.pipeline import DacsacModel, evaluating
 from dacsac_lite.train.validation import depth_scale, segmentation_pair, target_csac, to_device
 
 
@@ -49,16 +49,11 @@ def predict_snippet(
 
     `options`: the run's loss options, for CSAC's settings (paper defaults when None).
     """
-    was_training = {m: m.training for m in model.modules()}
-    model.eval()
-    try:
+    with evaluating(model):
         batch = to_device(batch, next(model.parameters()).device)
         outputs = model(batch, residual_enabled=residual_enabled)
         scale = depth_scale(outputs, batch)
         csac = target_csac(outputs, batch, scale, options)
-    finally:
-        for m, mode in was_training.items():
-            m.train(mode)
     source, t = segmentation_pair(outputs.images.shape[1])
     gt_depth = batch["gt_depth"][0, t].cpu()
     depth = outputs.depths[0, t].float().cpu() * float(scale[0])

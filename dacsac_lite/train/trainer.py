@@ -26,6 +26,7 @@ Outputs in `train.out_dir`: `config.yaml`, `log.jsonl` (`runlog.RunLog`), `last.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import random
 import shutil
@@ -115,13 +116,22 @@ def build_dataset(cfg: Config, split: str, train: bool) -> SequenceFolder:
     )
 
 
-def load_trained_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[DacsacModel, Config]:
-    """The model of any checkpoint (training or weights-only) with the config it was trained with, in eval mode."""
-    ckpt = load_checkpoint(path)
+def model_from_checkpoint(ckpt: dict, device: str | torch.device = "cpu") -> tuple[DacsacModel, Config]:
+    """The model of a loaded checkpoint (training or weights-only) and the config it was trained with, in eval mode.
+
+    The config's ImageNet file is dropped (the weights come from the checkpoint): the machine that loads a
+    model need not have the file it was initialised from.
+    """
     cfg = from_dict(ckpt["config"])
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, imagenet_weights=None))
     model = build_model(cfg)
     load_model(ckpt, model)
     return model.to(device).eval(), cfg
+
+
+def load_trained_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[DacsacModel, Config]:
+    """`model_from_checkpoint` of the checkpoint file at `path`."""
+    return model_from_checkpoint(load_checkpoint(path), device)
 
 
 def phase_of(cfg: Config, index: int) -> Phase:

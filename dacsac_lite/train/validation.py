@@ -34,16 +34,15 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from dacsac_lite.csac import CSACResult, csac_loss, motion_segmentation
+from dacsac_lite.csac import CSACResult, motion_segmentation
 from dacsac_lite.data.folders import collate_snippets
 from dacsac_lite.eval.depth import DepthProtocol, evaluate_depth, median_scale, no_crop
 from dacsac_lite.eval.motionseg import MIN_MOTION, MotionErrors, box_union, moving_object_ious
 from dacsac_lite.losses import photometric_error
 from dacsac_lite.objective import LossOptions, objective
-from dacsac_lite.pipeline import DacsacModel, PipelineOutput, oracle_overrides
+from dacsac_lite.pipeline import CSAC_SEED, DacsacModel, PipelineOutput, evaluating, oracle_overrides, segment  # noqa: F401
 
 SYNTHETIC_PROTOCOL = DepthProtocol("synthetic", no_crop)
-CSAC_SEED = 0  # hypotheses of the validation CSAC come from a fixed generator: repeatable numbers
 
 
 def to_device(batch: Mapping, device: torch.device) -> dict:
@@ -83,12 +82,8 @@ def target_csac(
 def csac_at(
     residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], options: LossOptions | None = None
 ) -> CSACResult:
-    """`csac_loss` with the CSAC settings of `options` (the run's; paper defaults when None) and the validation's
-    fixed hypothesis generator (repeatable numbers)."""
-    o = options if options is not None else LossOptions()
-    g = torch.Generator(residual.device).manual_seed(CSAC_SEED)
-    return csac_loss(residual, depth, boxes, alpha=o.csac_alpha, beta=o.csac_beta, num_hypotheses=o.csac_hypotheses,
-                     generator=g, eps=o.csac_eps, relative_floor=o.csac_relative_floor)
+    """`pipeline.segment` with the CSAC settings of `options` (the run's; paper defaults when None)."""
+    return segment(residual, depth, boxes, **(options if options is not None else LossOptions()).csac_options())
 
 
 def depth_scale(outputs: PipelineOutput, batch: Mapping) -> torch.Tensor:
@@ -175,12 +170,10 @@ def validate(
     (NaN when no moving object is in view). `oracle`: ground truths fed instead of predictions
     (`pipeline.oracle_overrides`), as the run was trained; `options`: the run's loss options (CSAC's settings). A snippet without ground-truth depth counts for the photometric loss only.
     """
-    was_training = {m: m.training for m in model.modules()}
-    model.eval()
     device = next(model.parameters()).device
     gts, preds, objs, photometric = [], [], [], []
     motion = None
-    try:
+    with evaluating(model):
         for batch in batches:
             batch = to_device(batch, device)
             outputs = model(batch, residual_enabled=residual_enabled, overrides=oracle_overrides(batch, oracle))
@@ -193,9 +186,6 @@ def validate(
             if residual_enabled and all(f"gt_{k}" in batch for k in ("depth", "moving", "instance", "residual")):
                 motion = motion or MotionValidation(options)
                 motion.add(outputs, batch)
-    finally:
-        for m, mode in was_training.items():
-            m.train(mode)
     if not photometric:
         raise ValueError("no validation snippets")
     metrics = {"photometric": float(np.mean(photometric))}
