@@ -18,6 +18,7 @@ because this machine's speed drifts by +-30 % over minutes. Prints tables and wr
     python benchmarks/bench_csac.py                  # full run, CPU, 1 thread
     python benchmarks/bench_csac.py --quick          # smoke run: small images, few repeats
     python benchmarks/bench_csac.py --device cuda    # also time the library on the GPU (loop stays on CPU)
+    python benchmarks/bench_csac.py --speed-only     # the speed table only (scripts/gpu_check.sh)
 
 The allocator matters for the vectorised code, not for the loop: glibc's malloc hands freed heap memory back to
 the system when more than its trim threshold (tens of MB) lies free at the top, and a call whose temporaries
@@ -346,6 +347,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--quick", action="store_true", help="small images, few repeats (smoke run)")
     parser.add_argument("--device", default="cpu", help="cpu, or cuda to also time the library on the GPU")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1: stable on a shared machine)")
+    parser.add_argument("--speed-only", action="store_true", help="only the speed table (no sampling studies)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -377,6 +379,11 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"  peak memory (MB): {rec['peak_memory_mb']}")
         if "speedup_gpu_vs_loop_cpu_wall" in rec:
             print(f"  GPU vs CPU loop (wall): {rec['speedup_gpu_vs_loop_cpu_wall']}")
+    if args.speed_only:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=2))
+        print(f"\nwrote {args.out}")
+        return result
     result["num_hypotheses_tradeoff"] = hypotheses_tradeoff(args)
     print(f"\nnum_hypotheses  loss rel std  fg motion rel std  gap to exhaustive  cpu ms (fwd+bwd)"
           f"  time vs {args.num_hypotheses}")

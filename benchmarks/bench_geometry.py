@@ -1,8 +1,16 @@
 """Speed of the two projection functions (paper §3.1) at the paper's KITTI resolution, 832 x 256, batch 4.
 
 `inverse_warp` (Eq. 2, with and without the residual field and the source depth of the geometric loss)
-and `forward_warp` (Eq. 1, the z-buffer splat, `upscale` 1 and 2). Prints a table and writes
-`benchmarks/results/geometry.json`. Target: forward_warp at most 3x the time of inverse_warp.
+and `forward_warp` (Eq. 1, the z-buffer splat, `upscale` 1 and 2 = the pipeline's `DEFAULT_SPLAT_UPSCALE`),
+next to the splat as it was before issue 20 (`tests/forward_warp_reference.py`: all sub-pixel samples at
+once), all timed in the same rounds of one process. Target (issue 20): `forward_warp` at the pipeline's
+default quality (upscale 2) at most 2x the time of `inverse_warp`.
+
+Quality (`--quality`, the stage-1 splat of the synthetic world at 416x128, frame t into frame t+1 with the
+true depth and pose, library and reference): the hole fraction inside the image and the median relative
+depth error on static pixels, for upscale 1 and 2.
+
+Prints a table and writes `benchmarks/results/geometry.json`.
 
     python benchmarks/bench_geometry.py            # full run (CPU)
     python benchmarks/bench_geometry.py --quick    # smoke run: small image, few repeats
@@ -18,9 +26,15 @@ import statistics
 import time
 from pathlib import Path
 
+import sys
+
 import torch
 
-from dacsac_lite.geometry import forward_warp, inverse_warp, pose_vec2mat
+from dacsac_lite.data.synthetic import render_sequence
+from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from forward_warp_reference import forward_warp_reference  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "geometry.json"
 
@@ -84,6 +98,11 @@ def run(batch: int, height: int, width: int, repeats: int, warmup: int, device: 
         "forward_warp": lambda: forward_warp(x["image"], x["depth"], x["T"], x["K"]),
         "forward_warp_upscale2": lambda: forward_warp(x["image"], x["depth"], x["T"], x["K"], upscale=2),
     }
+    if not device.startswith("cuda"):  # the reference is written for the CPU
+        cases["reference_forward_warp"] = lambda: forward_warp_reference(x["image"], x["depth"], x["T"], x["K"])
+        cases["reference_forward_warp_upscale2"] = lambda: forward_warp_reference(
+            x["image"], x["depth"], x["T"], x["K"], upscale=2
+        )
     with torch.no_grad():
         timings = _time_round_robin(cases, repeats, warmup, device)
 
@@ -104,11 +123,38 @@ def run(batch: int, height: int, width: int, repeats: int, warmup: int, device: 
         "timings": timings,
         "ratios": {
             f"{name}_over_inverse_warp_{stat[:-3]}": ratio(name, stat)
-            for name in ("forward_warp", "forward_warp_upscale2")
+            for name in timings
+            if name.startswith(("forward", "reference"))
             for stat in ("median_ms", "min_ms", "cpu_median_ms")
         },
-        "target": {"forward_over_inverse_at_most": 3.0},
+        "target": {"forward_warp_upscale2_over_inverse_at_most": 2.0},
     }
+
+
+def quality(height: int = 128, width: int = 416) -> dict:
+    """Stage-1 splat of the synthetic world (frame 1 into frame 2, true depth and pose): holes and depth error.
+
+    `holes_inner`: fraction of target pixels no point reached, 8 rows and 16 columns in from the border (the
+    border sees what frame 1 did not); `median_rel_depth_error_static`: median |D_hat - D_2| / D_2 over pixels
+    where a static point landed on a static pixel.
+    """
+    seq = render_sequence(3, height, width, seed=0)
+    P = seq.cam_to_world.double()
+    T = (invert_pose(P[2:3]) @ P[1:2]).float()
+    src = torch.cat([seq.images[1:2], seq.moving_masks[1:2].float()], 1)
+    gt, moving = seq.depth[2:3], seq.moving_masks[2:3]
+    out = {}
+    for upscale in (1, 2):
+        library = forward_warp(src, seq.depth[1:2], T, seq.K[None], upscale=upscale)
+        runs = {"library": (library.image, library.depth, library.valid),
+                "reference": forward_warp_reference(src, seq.depth[1:2], T, seq.K[None], upscale)}
+        for name, (image, depth, valid) in runs.items():
+            static = valid & ~moving & (image[:, 3:] == 0)
+            out[f"{name}_upscale{upscale}"] = {
+                "holes_inner": float((~valid[..., 8:-8, 16:-16]).float().mean()),
+                "median_rel_depth_error_static": float(((depth - gt).abs() / gt)[static].median()),
+            }
+    return {"height": height, "width": width, **out}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -118,6 +164,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--device", default="cpu", help="cpu (the issue's setting) or cuda")
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
+    parser.add_argument("--quality", action="store_true", help="also the holes and depth error of the splat (416x128)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     if args.threads is not None:
@@ -133,7 +180,13 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"  {name:32s} wall median {t['median_ms']:8.1f} ms   min {t['min_ms']:8.1f} ms   "
               f"cpu median {t['cpu_median_ms']:8.1f} ms")
     for name, r in record["ratios"].items():
-        print(f"  {name:44s} {r:.2f}x")
+        print(f"  {name:52s} {r:.2f}x")
+    if args.quality:
+        record["quality"] = quality()
+        for name, q in record["quality"].items():
+            if isinstance(q, dict):
+                print(f"  {name:28s} holes inside {100 * q['holes_inner']:6.2f} %   median rel depth error (static) "
+                      f"{q['median_rel_depth_error_static']:.5f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2))
     print(f"wrote {args.out}")

@@ -10,6 +10,15 @@ inputs (DepthNet on every frame, MotionNet `ego` on every ordered pair and `resi
 the pipeline calls them, with the sum of their outputs as the loss). Everything between - the warps,
 the eight losses, CSAC, Adam - is the overhead (aim: at most 1.5).
 
+Shares of a phase-3 step (issue 20): the forward time of the networks (DepthNet, MotionNet ego and residual),
+the warps (stage-1 forward warp, final inverse warp), CSAC (L_mr), the other losses (the objective less CSAC)
+and the rest (backward, gradient norm, Adam), each timed around its calls in one step (median of the repeats).
+
+Value checks (issue 20): a torch.profiler profile of one phase-3 step of the CPU preset, the self CPU time of
+the operators of the value checks (`isfinite`, `all`, `any`, `det`, `_local_scalar_dense` = `.item()` / `bool()`)
+as a share of the step, in the library's default (value checks only at the public entry, none inside the
+training step) and in debug mode (every value check of every internal call, as before issue 20).
+
 On CUDA (`--device cuda`, or automatically when a GPU is present): steps per second and peak memory of
 the paper preset at 832x256 batch 4 in fp32 and with bf16 autocast.
 
@@ -21,14 +30,22 @@ Prints a table and writes benchmarks/results/train.json.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import statistics
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
+
+import dacsac_lite.losses as losses_module
+import dacsac_lite.pipeline as pipeline_module
+import dacsac_lite.train.trainer as trainer_module
+from dacsac_lite import valuecheck
+from dacsac_lite.nets import DepthNet, MotionNet
 
 from dacsac_lite.data.folders import collate_snippets
 from dacsac_lite.data.synthetic import write_dataset
@@ -105,6 +122,85 @@ def time_networks_alone(tr: Trainer, batch: dict, repeats: int) -> list[float]:
     return times
 
 
+PARTS = {  # part of a step: the (owner, attribute) of the functions timed for it
+    "nets": [(DepthNet, "forward"), (MotionNet, "ego_vector"), (MotionNet, "residual")],
+    "warps": [(pipeline_module, "forward_warp"), (pipeline_module, "inverse_warp")],
+    "csac": [(losses_module, "csac_loss")],
+    "losses": [(trainer_module, "objective")],  # less the CSAC time inside it
+}
+VALUE_CHECK_OPS = ("aten::isfinite", "aten::all", "aten::any", "aten::linalg_det", "aten::_local_scalar_dense")
+
+
+@contextlib.contextmanager
+def timed_parts(device: torch.device) -> Iterator[dict[str, float]]:
+    """Within: every call of the functions of `PARTS` adds its forward seconds to the yielded dict (synchronised)."""
+    spent = {name: 0.0 for name in PARTS}
+    saved = []
+
+    def wrap(fn, name):
+        def timed(*args, **kwargs):
+            _sync(device)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                _sync(device)
+                spent[name] += time.perf_counter() - t0
+        return timed
+
+    for name, targets in PARTS.items():
+        for owner, attr in targets:
+            saved.append((owner, attr, getattr(owner, attr)))
+            setattr(owner, attr, wrap(getattr(owner, attr), name))
+    try:
+        yield spent
+    finally:
+        for owner, attr, fn in saved:
+            setattr(owner, attr, fn)
+
+
+def step_shares(tr: Trainer, batch: dict, repeats: int) -> dict[str, float]:
+    """Share of a phase-3 step in nets, warps, CSAC, losses (forward) and the rest (backward, Adam); medians."""
+    phase = phase_of(tr.cfg, 3)
+    params = apply_phase(phase, tr.model)
+    opt = torch.optim.Adam(params, lr=tr.cfg.train.lr)
+    net = TrainingObjective(tr.model)
+    tr.train_step(net, phase, params, opt, batch)  # warm-up
+    shares = []
+    for _ in range(repeats):
+        with timed_parts(tr.device) as spent:
+            _sync(tr.device)
+            t0 = time.perf_counter()
+            tr.train_step(net, phase, params, opt, batch)
+            _sync(tr.device)
+            step = time.perf_counter() - t0
+        spent["losses"] -= spent["csac"]
+        spent["rest"] = step - sum(spent.values())
+        shares.append({k: v / step for k, v in spent.items()})
+    return {k: statistics.median(s[k] for s in shares) for k in shares[0]}
+
+
+def value_check_profile(tr: Trainer, batch: dict, debug: bool) -> dict:
+    """Self CPU time of the value checks' operators in one profiled phase-3 step, and their share of the step."""
+    phase = phase_of(tr.cfg, 3)
+    params = apply_phase(phase, tr.model)
+    opt = torch.optim.Adam(params, lr=tr.cfg.train.lr)
+    net = TrainingObjective(tr.model)
+    previous = valuecheck.set_debug(debug)
+    try:
+        tr.train_step(net, phase, params, opt, batch)  # warm-up
+        with torch.profiler.profile() as prof:
+            tr.train_step(net, phase, params, opt, batch)
+    finally:
+        valuecheck.set_debug(previous)
+    ops = {e.key: e for e in prof.key_averages()}
+    total = sum(e.self_cpu_time_total for e in ops.values())
+    checks = {k: ops[k].self_cpu_time_total / 1000 for k in VALUE_CHECK_OPS if k in ops}
+    calls = {k: ops[k].count for k in VALUE_CHECK_OPS if k in ops}
+    return {"debug": debug, "step_ms": total / 1000, "check_ops_ms": checks, "check_ops_calls": calls,
+            "check_share": sum(checks.values()) * 1000 / total}
+
+
 def gpu_case(root: Path, batch: dict, repeats: int) -> dict:
     """Paper preset 832x256 batch 4 on CUDA: steps/s and peak memory, fp32 and bf16 autocast, per phase."""
     out = {}
@@ -142,11 +238,20 @@ def main(argv: list[str] | None = None) -> dict:
             steps = {f"phase{i}": statistics.median(time_phase_steps(tr, batch, i, repeats)) for i in (1, 2, 3)}
             nets = statistics.median(time_networks_alone(tr, batch, repeats))
             name = f"{preset} {width}x{height} b{batch_size}"
-            case = {**steps, "networks_alone": nets, "overhead_ratio": steps["phase3"] / nets, "repeats": repeats}
+            case = {**steps, "networks_alone": nets, "overhead_ratio": steps["phase3"] / nets, "repeats": repeats,
+                    "steps_per_s": {k: 1.0 / v for k, v in steps.items()},
+                    "phase3_shares": step_shares(tr, batch, repeats)}
+            if preset == "lite":
+                case["value_checks"] = [value_check_profile(tr, batch, debug) for debug in (True, False)]
             if args.device == "cuda" and preset == "paper":
                 case["gpu"] = gpu_case(root, batch, max(repeats, 5))
             result["cases"][name] = case
             print(f"{name:<26}" + "".join(f"{steps[k]:>10.3f}" for k in steps) + f"{nets:>10.3f}{case['overhead_ratio']:>8.2f}")
+            print("   steps/s " + "  ".join(f"{k} {v:.2f}" for k, v in case["steps_per_s"].items())
+                  + "   phase-3 shares " + "  ".join(f"{k} {100 * v:.1f} %" for k, v in case["phase3_shares"].items()))
+            for vc in case.get("value_checks", []):
+                print(f"   value checks ({'debug: every call' if vc['debug'] else 'default: public entry only'}): "
+                      f"{100 * vc['check_share']:.2f} % of a {vc['step_ms']:.0f} ms profiled step, calls {vc['check_ops_calls']}")
             for key, g in case.get("gpu", {}).items():
                 print(f"   {key}: {g['steps_per_s']:.2f} steps/s, peak {g['peak_memory_gib']:.2f} GiB")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -13,23 +13,14 @@ paper's protocols and print the results beside the paper's numbers (Tables 4-8).
    (Tables 7, 8);
 4. `FullRunResult.report()`: the tables, each with the paper's row.
 
-Roots (every sub-folder in the layout its distributor ships; optional ones add tables when present):
-
-```
-KITTI       ROOT/raw/<date>/...                      KITTI raw (data.kitti); or ROOT itself is the raw root
-            ROOT/splits/eigen_test_files.txt         Eigen test split (+ static_frames.txt, test_scenes.txt)
-            ROOT/instances/ or ROOT/detections/      optional box source of the raw frames (configs/splits/README.md)
-            ROOT/scene_flow/training/, ROOT/scene_flow_calib/training/   optional: Tables 4, 5 (KITTI 2015)
-            ROOT/odometry/sequences/, ROOT/odometry/poses/               optional: Tables 7, 8 (sequences 09, 10)
-Cityscapes  ROOT/leftImg8bit_sequence/{train,test}/, ROOT/camera/{train,test}/, ROOT/disparity/test/,
-            ROOT/gtFine/ (boxes where present), ROOT/detections/ (optional, mirrors leftImg8bit_sequence)
-Waymo       ROOT/training/<component>/*.parquet, ROOT/validation/<component>/*.parquet   (v2, needs pyarrow)
-```
+Roots: every sub-folder in the layout its distributor ships; optional ones add tables when present. Each reader
+owns its root's layout: `kitti.KittiRoot` (raw, splits, box sources, scene flow 2015, odometry),
+`cityscapes.prepare_cityscapes_root` / `cityscapes.depth_test_frames` (leftImg8bit_sequence, camera, gtFine,
+disparity, detections) and `waymo.prepare_waymo_root` (training/, validation/; v2, needs pyarrow).
 
 Evaluation sets: KITTI the Eigen test images (697; without `eigen_test_files.txt`, every frame of the raw root,
 which are then also the training frames: said in the report); Cityscapes the test frames that have a disparity
-map (1525 in the real set), depth `= baseline f_x / d` with `d = (p - 1) / 256` (the dataset's disparity
-encoding, as ManyDepth's ground truth); Waymo the LiDAR depth of the validation segments at the prepared size.
+map (`cityscapes.depth_test_frames`); Waymo the LiDAR depth of the validation segments at the prepared size.
 
 Deviations, stated so that numbers are not over-read: no ImageNet initialisation unless `model.imagenet_weights`
 names a file (nothing is downloaded); Tables 7-8 use the KITTI raw model (the usual protocol trains on odometry
@@ -49,17 +40,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from dacsac_lite.csac import csac_loss, motion_segmentation
+from dacsac_lite.csac import motion_segmentation
 from dacsac_lite.data import cityscapes, kitti, waymo
 from dacsac_lite.data import format as fmt
-from dacsac_lite.data.prepare import Frame, crop_frame, read_instance_png, resize_frame
+from dacsac_lite.data.cityscapes import read_cityscapes_depth  # noqa: F401  (its old home, until chapter 10 moves)
+from dacsac_lite.data.frame import Frame, resize_frame
+from dacsac_lite.data.kitti import KittiRoot
 from dacsac_lite.eval import depth as depth_eval
 from dacsac_lite.eval import motionseg, odometry, sceneflow
 from dacsac_lite.eval.cli import DEPTH_COLUMNS, format_table
-from dacsac_lite.pipeline import DacsacModel
+from dacsac_lite.pipeline import DacsacModel, evaluating, segment
 from dacsac_lite.train.config import Config, apply_overrides, from_dict, load_config, to_dict
 from dacsac_lite.train.trainer import Trainer
-from dacsac_lite.train.validation import CSAC_SEED
 
 DATASETS = ("kitti", "cityscapes", "waymo")
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -77,7 +69,8 @@ PAPER_SCENEFLOW = {"d1": {"bg": 28.6, "fg": 32.5, "all": 29.8}, "d2": {"bg": 30.
 PAPER_MOTIONSEG = {"kitti": 0.813, "cityscapes": 0.785}  # mean IoU after CSAC regularisation
 PAPER_ATE = {"09": (0.010, 0.011), "10": (0.011, 0.009)}  # mean, std (w/ DAM)
 PAPER_VO = {"09": (8.9, 3.3), "10": (9.5, 4.7)}  # t_err (%), r_err (deg/100 m) (w/ DAM)
-ODOMETRY_SEQUENCES = ("09", "10")
+PREPARE = {"kitti": kitti.prepare_kitti_root, "cityscapes": cityscapes.prepare_cityscapes_root,
+           "waymo": waymo.prepare_waymo_root}  # fmt: skip
 
 # CPU runs of the chapters: "lite" networks, smaller inputs (the paper's aspect ratios), short schedules.
 CPU_SIZES = {"kitti": {"small": (416, 128), "fast": (208, 64)}, "cityscapes": {"small": (416, 128), "fast": (208, 64)},
@@ -129,15 +122,11 @@ def image_tensor(image: np.ndarray) -> torch.Tensor:
 @torch.no_grad()
 def predict_depths(model: DacsacModel, images: list[torch.Tensor], batch_size: int = 8) -> list[np.ndarray]:
     """DepthNet in eval mode on images N x [3,H,W] -> N depth maps [H,W] (float32)."""
-    was_training = model.training
-    model.eval()
     out = []
-    try:
+    with evaluating(model):
         for i in range(0, len(images), batch_size):
             batch = torch.stack(images[i : i + batch_size]).to(_device(model))
             out += list(model.depth_net(batch)[:, 0].float().cpu().numpy())
-    finally:
-        model.train(was_training)
     return out
 
 
@@ -172,61 +161,6 @@ def network_input(image: np.ndarray, K: np.ndarray, cfg: Config) -> torch.Tensor
 # ----------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class KittiRoot:
-    """Where the parts of a KITTI root are (module docstring); None = not there."""
-
-    raw: Path
-    eigen_test: Path | None
-    static_frames: Path | None
-    test_scenes: Path | None
-    instances: Path | None
-    detections: Path | None
-    scene_flow: Path | None
-    scene_flow_calib: Path | None
-    odometry: Path | None
-
-    @classmethod
-    def find(cls, root: Path) -> KittiRoot:
-        root = Path(root)
-        if not root.is_dir():
-            raise FileNotFoundError(f"KITTI root not found: {root}")
-
-        def part(*names: str) -> Path | None:
-            path = root.joinpath(*names)
-            return path if path.exists() else None
-
-        return cls(raw=part("raw") or root, eigen_test=part("splits", "eigen_test_files.txt"),
-                   static_frames=part("splits", "static_frames.txt"), test_scenes=part("splits", "test_scenes.txt"),
-                   instances=part("instances"), detections=part("detections"), scene_flow=part("scene_flow"),
-                   scene_flow_calib=part("scene_flow_calib"), odometry=part("odometry"))  # fmt: skip
-
-
-def prepare_kitti(root: Path, out: Path, cfg: Config, progress: bool) -> dict:
-    """KITTI raw (minus the Eigen test drives) and, where present, scene flow 2015 and odometry 09/10."""
-    src, W, H = KittiRoot.find(root), cfg.data.width, cfg.data.height
-    summary = {"raw": kitti.prepare_kitti_raw(
-        src.raw, out / "prepared", width=W, height=H, eigen_test=src.eigen_test, static_frames=src.static_frames,
-        test_scenes=src.test_scenes, instances=src.instances, detections=src.detections, progress=progress,
-    )}  # fmt: skip
-    if src.scene_flow is not None and src.scene_flow_calib is not None:
-        summary["scene_flow"] = kitti.prepare_kitti_sceneflow(src.scene_flow, out / "scene_flow", src.scene_flow_calib,
-                                                              width=W, height=H, progress=progress)  # fmt: skip
-    if src.odometry is not None:
-        numbers = [n for n in ODOMETRY_SEQUENCES if (src.odometry / "sequences" / n).is_dir()]
-        if numbers:
-            summary["odometry"] = kitti.prepare_kitti_odometry(src.odometry, out / "odometry", sequences=numbers,
-                                                               width=W, height=H, progress=progress)  # fmt: skip
-    return summary
-
-
-def all_frames_split(raw: Path, path: Path) -> Path:
-    """Write every left-camera frame of a raw root as an Eigen-format split file (`<date>/<drive> <frame> l`)."""
-    lines = [f"{d.calib_dir.name}/{d.name} {f:010d} l\n" for d in kitti.list_drives(raw) for f in d.frames(2)]
-    path.write_text("".join(lines))
-    return path
-
-
 def kitti_depth(model: DacsacModel, root: Path, out: Path, cfg: Config) -> DepthEvaluation:
     """Table 6 (KITTI): the Eigen protocol on the Eigen test images (on every frame without the split file)."""
     src = KittiRoot.find(root)
@@ -234,17 +168,11 @@ def kitti_depth(model: DacsacModel, root: Path, out: Path, cfg: Config) -> Depth
         gts, _ = kitti.read_eigen_gt(out / "prepared" / "eigen_test_gt.npz")
         split, note = src.eigen_test, f"Eigen test split, {len(gts)} images"
     else:
-        split = all_frames_split(src.raw, out / "all_frames.txt")
+        split = kitti.all_frames_split(src.raw, out / "all_frames.txt")
         gts = kitti.eigen_test_gt(src.raw, split)
         note = (f"no Eigen split file: all {len(gts)} frames of the raw root, which are also the TRAINING frames "
                 "(no held-out test set)")  # fmt: skip
-    calibs: dict[str, kitti.KittiCalib] = {}
-    images = []
-    for folder, frame, cam in kitti.read_eigen_test_files(split):
-        date = folder.split("/")[0]
-        calibs.setdefault(date, kitti.read_calib(src.raw / date))
-        image = fmt.read_image(kitti.Drive(src.raw / folder).image_path(frame, cam))
-        images.append(network_input(image, calibs[date].P_rect(cam)[:, :3], cfg))
+    images = [network_input(f.image, f.K, cfg) for f in kitti.eigen_test_frames(src.raw, split)]
     return evaluate_depth_set(model, images, gts, PROTOCOL["kitti"], note)
 
 
@@ -260,15 +188,13 @@ def kitti_sceneflow(model: DacsacModel, root: Path, out: Path) -> tuple[dict, fl
     that of the boxes themselves (every box pixel called object: the trivial answer a segmentation must beat).
 
     For a pair (frame 10, frame 11) the pipeline's pair with target 10 and source 11 gives D_10, `T_10_to_11`
-    (its `T_2_to_1`) and the residual on frame 10's grid: exactly the moved points of `sceneflow.motion_to_scene_flow`.
+    (its `T_2_to_1`) and the residual on frame 10's grid: exactly the moved points of `sceneflow_maps.motion_to_scene_flow`.
     Depth (through its disparity) and residual are upsampled to the ground truth's size and used with its K.
     CSAC on that residual inside the obj_map boxes, thresholded at 0.5 (§4.4), gives the masks of Table 5.
     """
     src = KittiRoot.find(root)
-    was_training = model.training
-    model.eval()
     frames, ious, box_ious = [], [], []
-    try:
+    with evaluating(model):
         for seq in sorted(p for p in (out / "scene_flow").iterdir() if (p / "cam.txt").is_file()):
             index = int(seq.name.removeprefix("sceneflow_"))
             sample = kitti.read_sceneflow_sample(src.scene_flow, index, src.scene_flow_calib)
@@ -284,8 +210,7 @@ def kitti_sceneflow(model: DacsacModel, root: Path, out: Path) -> tuple[dict, fl
                 torch.from_numpy(depth)[None, None], pair.T_2_to_1.double().cpu(), torch.from_numpy(sample.K)[None],
                 residual.double().cpu(), sample.gt.disp0, sample.gt.disp0_valid)  # fmt: skip
             frames.append((sample.gt, est, sample.obj_map))
-            csac = csac_loss(pair.residual.float(), d0, [batch["boxes"][0][0]],
-                             generator=torch.Generator(d0.device).manual_seed(CSAC_SEED))  # fmt: skip
+            csac = segment(pair.residual.float(), d0, [batch["boxes"][0][0]])
             mask = motion_segmentation(csac)[0, 0].cpu().numpy().astype(np.uint8)
             if sample.obj_map.any():
                 ious.append(motionseg.object_ious(cv2.resize(mask, (W, H), interpolation=cv2.INTER_NEAREST) > 0,
@@ -293,8 +218,6 @@ def kitti_sceneflow(model: DacsacModel, root: Path, out: Path) -> tuple[dict, fl
                 _, tight = motionseg.instance_boxes(sample.obj_map)
                 boxes_only = np.any([motionseg.box_mask(b, H, W) for b in tight], axis=0)
                 box_ious.append(motionseg.object_ious(boxes_only, sample.obj_map))
-    finally:
-        model.train(was_training)
     rates = sceneflow.evaluate_scene_flow(frames)
     rates["num_images"] = len(frames)
     return rates, _mean_iou(ious), _mean_iou(box_ious)
@@ -306,21 +229,17 @@ def _mean_iou(ious: list[np.ndarray]) -> float:
 
 @torch.no_grad()
 def predict_trajectory(model: DacsacModel, seq: Path, batch_size: int = 8) -> np.ndarray:
-    """Camera-to-world poses [N,4,4] of a prepared sequence from the chained ego-motions `T_{i->i+1}`."""
+    """Camera-to-world poses [N,4,4] of a prepared sequence from the model's chained ego-motions `T_{i->i+1}`."""
     images = [image_tensor(fmt.read_image(seq / f"{fmt.frame_name(i)}.png")) for i in fmt.list_frames(seq)]
     depths = [torch.from_numpy(d)[None] for d in predict_depths(model, images, batch_size)]
-    was_training = model.training
-    model.eval()
     device, steps = _device(model), []
-    try:
+    with evaluating(model):
         for i in range(0, len(images) - 1, batch_size):
             j = min(i + batch_size, len(images) - 1)
             a, b = slice(i, j), slice(i + 1, j + 1)
             I_a, I_b = torch.stack(images[a]).to(device), torch.stack(images[b]).to(device)
             D_a, D_b = torch.stack(depths[a]).to(device), torch.stack(depths[b]).to(device)
-            steps.append(model.motion_net.ego(I_a, D_a, I_b, D_b).double().cpu().numpy())
-    finally:
-        model.train(was_training)
+            steps.append(model.ego_motion(I_a, D_a, I_b, D_b).double().cpu().numpy())
     return odometry.chain_relative_poses(np.concatenate(steps))
 
 
@@ -346,41 +265,10 @@ def kitti_odometry(model: DacsacModel, out: Path) -> dict[str, dict]:
 # ----------------------------------------------------------------------------------------------
 
 
-def prepare_cityscapes(root: Path, out: Path, cfg: Config, progress: bool) -> dict:
-    """The train snippets, without a validation split (the prepared Cityscapes frames have no depth to validate on)."""
-    detections = Path(root) / "detections"
-    return {"train": cityscapes.prepare_cityscapes(
-        root, out / "prepared", split="train", width=cfg.data.width, height=cfg.data.height,
-        detections=detections if detections.is_dir() else None, val_fraction=0.0, progress=progress)}  # fmt: skip
-
-
-def read_cityscapes_depth(disparity_png: Path, camera_json: Path) -> np.ndarray:
-    """Cityscapes ground-truth depth [H,W] (0 = none): `baseline f_x / d`, `d = (p - 1) / 256` for p > 0."""
-    p = read_instance_png(disparity_png).astype(np.float64)  # a single-channel 16-bit PNG
-    K, extrinsic = cityscapes.read_camera(camera_json)
-    if "baseline" not in extrinsic:
-        raise ValueError(f"Cityscapes camera file {camera_json} has no extrinsic baseline")
-    d = np.where(p > 0, (p - 1.0) / 256.0, 0.0)
-    with np.errstate(divide="ignore"):
-        return np.where(d > 0, extrinsic["baseline"] * K[0, 0] / d, 0.0).astype(np.float32)
-
-
 def cityscapes_depth(model: DacsacModel, root: Path, cfg: Config, split: str = "test") -> DepthEvaluation:
     """Table 6 (Cityscapes): every `split` frame with a disparity map; the input is its top 75 %, as prepared."""
-    root = Path(root)
-    files = sorted((root / "disparity" / split).glob("*/*_disparity.png"))
-    if not files:
-        raise FileNotFoundError(f"no Cityscapes disparity map: {root / 'disparity' / split}/<city>/*_disparity.png")
-    images, gts = [], []
-    for path in files:
-        city, stem = path.parent.name, path.name.removesuffix("_disparity.png")
-        camera = root / "camera" / split / city / f"{stem}_camera.json"
-        K, _ = cityscapes.read_camera(camera)
-        image = fmt.read_image(root / "leftImg8bit_sequence" / split / city / f"{stem}_leftImg8bit.png")
-        h, w = image.shape[:2]
-        top = crop_frame(Frame(image, K), 0, 0, w, int(h * cityscapes.KEEP_ROWS))
-        images.append(network_input(top.image, top.K, cfg))
-        gts.append(read_cityscapes_depth(path, camera))
+    frames, gts = cityscapes.depth_test_frames(root, split)
+    images = [network_input(f.image, f.K, cfg) for f in frames]
     note = f"{split} frames with disparity, {len(gts)} images"
     return evaluate_depth_set(model, images, gts, PROTOCOL["cityscapes"], note)
 
@@ -388,17 +276,6 @@ def cityscapes_depth(model: DacsacModel, root: Path, cfg: Config, split: str = "
 # ----------------------------------------------------------------------------------------------
 # Waymo
 # ----------------------------------------------------------------------------------------------
-
-
-def prepare_waymo(root: Path, out: Path, cfg: Config, progress: bool) -> dict:
-    """`training/` for training, `validation/` (all in val.txt) for the depth evaluation."""
-    W, H = cfg.data.width, cfg.data.height
-    return {
-        "training": waymo.prepare_waymo(Path(root) / "training", out / "prepared", width=W, height=H,
-                                        progress=progress),
-        "validation": waymo.prepare_waymo(Path(root) / "validation", out / "validation", width=W, height=H,
-                                          val_fraction=1.0, progress=progress),
-    }  # fmt: skip
 
 
 def waymo_depth(model: DacsacModel, out: Path) -> DepthEvaluation:
@@ -505,8 +382,7 @@ def full_run(dataset: str, root: Path, out: Path, config: Config | None = None, 
     _check_dataset(dataset)
     root, out = Path(root), Path(out)
     cfg = config if config is not None else chapter_config(dataset, "paper", progress)
-    prepare = {"kitti": prepare_kitti, "cityscapes": prepare_cityscapes, "waymo": prepare_waymo}[dataset]
-    prepared = prepare(root, out, cfg, progress)
+    prepared = PREPARE[dataset](root, out, cfg.data.width, cfg.data.height, progress)
     cfg = with_overrides(cfg, [f"data.root={out / 'prepared'}", f"train.out_dir={out / 'train'}"])
     model, steps, seconds, device = train(cfg)
     notes = []

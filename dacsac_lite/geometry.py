@@ -18,6 +18,8 @@ import torch
 import torch.nn.functional as F
 from kornia.geometry.depth import depth_to_3d
 
+from dacsac_lite.valuecheck import check_finite, check_values
+
 _Z_MIN = 1e-3  # points nearer than this to the camera plane are invalid (metres / scene units)
 
 
@@ -37,34 +39,28 @@ def _check_shape(name: str, x: torch.Tensor, shape: tuple) -> None:
 
 
 def _check_depth(name: str, depth: torch.Tensor) -> None:
-    """Depth must be [B,1,H,W], finite and strictly positive."""
+    """Depth must be [B,1,H,W], finite and strictly positive (values: when `check_values()`)."""
     _check_shape(name, depth, (None, 1, None, None))
-    if not torch.isfinite(depth).all():
-        raise ValueError(f"{name} contains NaN or inf")
-    if (depth <= 0).any():
+    check_finite(name, depth)
+    if check_values() and (depth <= 0).any():
         raise ValueError(f"{name} must be strictly positive (min {depth.min().item():.3g})")
 
 
 def check_intrinsics(K: torch.Tensor, batch: int) -> None:
-    """K must be [B,3,3], finite, with non-zero focal lengths (invertible)."""
+    """K must be [B,3,3], finite, with non-zero focal lengths (invertible; values: when `check_values()`)."""
     _check_shape("K", K, (batch, 3, 3))
-    if not torch.isfinite(K).all():
-        raise ValueError("K contains NaN or inf")
+    if not check_values():
+        return
+    check_finite("K", K)
     det = torch.linalg.det(K.double())
     if (det.abs() < 1e-12).any():
         raise ValueError("K is singular (zero focal length?)")
 
 
-def _check_finite(name: str, x: torch.Tensor) -> None:
-    """Raise ValueError where `x` holds NaN or inf."""
-    if not torch.isfinite(x).all():
-        raise ValueError(f"{name} contains NaN or inf")
-
-
 def _check_pose(name: str, T: torch.Tensor, batch: int) -> None:
+    """T must be [B,4,4] and finite (values: when `check_values()`)."""
     _check_shape(name, T, (batch, 4, 4))
-    if not torch.isfinite(T).all():
-        raise ValueError(f"{name} contains NaN or inf")
+    check_finite(name, T)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -87,7 +83,7 @@ def euler2mat(angles: torch.Tensor) -> torch.Tensor:
 def pose_vec2mat(vec: torch.Tensor) -> torch.Tensor:
     """Pose 6-vector `[tx, ty, tz, rx, ry, rz]` [B,6] -> homogeneous transform [B,4,4] (DESIGN §2)."""
     _check_shape("vec", vec, (None, 6))
-    _check_finite("vec", vec)
+    check_finite("vec", vec)
     T = torch.zeros(vec.shape[0], 4, 4, dtype=vec.dtype, device=vec.device)
     T[:, :3, :3] = euler2mat(vec[:, 3:])
     T[:, :3, 3] = vec[:, :3]
@@ -181,15 +177,14 @@ def inverse_warp(
     residual [B,3,H,W] (object translation per target pixel, optional), src_depth [B,1,H,W] (optional).
     """
     _check_shape("src_image", src_image, (None, None, None, None))
-    _check_finite("src_image", src_image)
+    check_finite("src_image", src_image)
     B, _, H, W = src_image.shape
     _check_shape("tgt_depth", tgt_depth, (B, 1, H, W))
     _check_pose("T_tgt_to_src", T_tgt_to_src, B)
     points = transform_points(T_tgt_to_src, backproject(tgt_depth, K))
     if residual is not None:
         _check_shape("residual", residual, (B, 3, H, W))
-        if not torch.isfinite(residual).all():
-            raise ValueError("residual contains NaN or inf")
+        check_finite("residual", residual)
         points = points + residual
     pixels, z = project(points, K)
     grid = pixels_to_grid(pixels, H, W)
@@ -198,7 +193,7 @@ def inverse_warp(
     result = InverseWarpResult(image=image, valid=valid, pixels=pixels)
     if src_depth is not None:
         _check_shape("src_depth", src_depth, (B, 1, H, W))
-        _check_finite("src_depth", src_depth)
+        check_finite("src_depth", src_depth)
         result.computed_depth = z
         result.projected_depth = F.grid_sample(
             src_depth, grid, mode="bilinear", padding_mode="border", align_corners=True
@@ -220,34 +215,101 @@ class ForwardWarpResult:
     valid: torch.Tensor  # [B,1,H,W] bool: at least one source point landed here
 
 
-def _subpixel_samples(
-    image: torch.Tensor, depth: torch.Tensor, upscale: int
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """`upscale` x `upscale` samples per pixel at positions `(j + 0.5) / s - 0.5`.
+_TRASH = 1024  # slots after the image that dropped samples are summed into, spread so that no one slot is hot
+_SPLAT_CHUNK = 2**18  # target pixels splatted at a time on a CPU: the temporaries stay in the cache (measured)
 
-    Returns (pixels [B,2,sH,sW], image [B,C,sH,sW] bilinear, depth [B,1,sH,sW] nearest).
+
+def _subpixel_offsets(upscale: int) -> list[float]:
+    """Offsets `(k + 0.5) / s - 0.5`, k = 0..s-1, of the s sub-pixel samples per axis from the pixel centre."""
+    return [(k + 0.5) / upscale - 0.5 for k in range(upscale)]
+
+
+def _lerp_neighbour(padded: torch.Tensor, offset: float, dim: int) -> torch.Tensor:
+    """Linear interpolation at `j + offset` (|offset| < 1) along `dim` of a tensor padded by one (replicate) there.
+
+    `padded` has n + 2 entries along `dim`; the result has n: `(1 - |o|) x[j] + |o| x[j +- 1]`, the border
+    entry repeated (positions clamped to the image, as `grid_sample` with `align_corners=True` samples them).
     """
-    B, _, H, W = image.shape
-    s = upscale
-    u = (torch.arange(W * s, device=image.device, dtype=image.dtype) + 0.5) / s - 0.5
-    v = (torch.arange(H * s, device=image.device, dtype=image.dtype) + 0.5) / s - 0.5
-    u = u.clamp(0, W - 1)
-    v = v.clamp(0, H - 1)
-    vv, uu = torch.meshgrid(v, u, indexing="ij")
-    pixels = torch.stack([uu, vv]).unsqueeze(0).expand(B, 2, H * s, W * s)
-    grid = pixels_to_grid(pixels, H, W)
-    img = F.grid_sample(image, grid, mode="bilinear", align_corners=True)
-    dep = F.grid_sample(depth, grid, mode="nearest", align_corners=True)
-    return pixels, img, dep
+    n = padded.shape[dim] - 2
+    centre = padded.narrow(dim, 1, n)
+    if offset == 0:
+        return centre
+    return torch.lerp(centre, padded.narrow(dim, 2 if offset > 0 else 0, n), abs(offset))
 
 
-def _points_from_pixels(pixels: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Back-project arbitrary pixel positions [B,2,h,w] with depth [B,1,h,w] -> points [B,3,h,w]."""
-    B, _, h, w = pixels.shape
-    ones = torch.ones_like(pixels[:, :1])
-    homo = torch.cat([pixels, ones], 1).reshape(B, 3, h * w)
-    rays = torch.linalg.inv(K.to(pixels.dtype)) @ homo
-    return rays.reshape(B, 3, h, w) * depth
+def _replicate_pad(x: torch.Tensor) -> torch.Tensor:
+    """[B,C,H,W] -> [B,C,H+2,W+2], the border rows and columns repeated."""
+    rows = torch.cat([x[:, :, :1], x, x[:, :, -1:]], 2)
+    return torch.cat([rows[..., :1], rows, rows[..., -1:]], 3)
+
+
+def _splat_targets(
+    depth: torch.Tensor, M: torch.Tensor, c: torch.Tensor, u: torch.Tensor, v: torch.Tensor, trash: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Target pixel and z of one sample per source pixel: `h = D(p) (K R K^-1) [u, v, 1]^T + K t`, z = h_z.
+
+    depth [B,H,W], M = K R K^-1 [B,3,3], c = K t [B,3], sample positions u [1,1,W], v [1,H,1], trash [1,H,W]
+    (the slot, at or after H*W, a dropped sample goes to) -> (flat target `round(h_y/z) W + round(h_x/z)`
+    [B,H*W] long, or the trash slot where it falls outside the image or z <= 1e-3; z [B,H,W], differentiable
+    in depth, M and c). The same point as `project(transform_points(T, backproject(depth, K)), K)`.
+    """
+    B, H, W = depth.shape
+    m, c = M.view(B, 3, 3, 1, 1), c.view(B, 3, 1, 1)
+    z = torch.addcmul(c[:, 2], depth, m[:, 2, 0] * u + (m[:, 2, 1] * v + m[:, 2, 2]))
+    with torch.no_grad():
+        d, zd = depth.detach(), z.detach()
+        col = torch.addcmul(c[:, 0], d, m[:, 0, 0] * u + (m[:, 0, 1] * v + m[:, 0, 2])).div_(zd).round_()
+        row = torch.addcmul(c[:, 1], d, m[:, 1, 0] * u + (m[:, 1, 1] * v + m[:, 1, 2])).div_(zd).round_()
+        keep = (zd > _Z_MIN) & (col.clamp(0, W - 1) == col) & (row.clamp(0, H - 1) == row)  # NaN: not kept
+        if H * W + _TRASH > 2**24:  # float32 flat indices are exact below 2^24
+            col, row, trash = col.double(), row.double(), trash.double()
+        index = torch.where(keep, torch.add(col, row, alpha=W), trash).view(B, H * W).long()
+    return index, z
+
+
+def _splat(
+    image: torch.Tensor, depth: torch.Tensor, M: torch.Tensor, c: torch.Tensor, upscale: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The z-buffer splat of `forward_warp` on a batch: -> (image and z of the winners [B,C+1,H,W], valid [B,1,H,W]).
+
+    One pass per sub-pixel offset computes every sample's target and keeps the nearest z per target pixel
+    (`scatter_reduce` amin); a second pass sums image and z of the samples at that z (the winners) and counts
+    them. Dropped samples go to `_TRASH` slots after the image instead of being multiplied by 0.
+    """
+    B, C, H, W = image.shape
+    HW, s = H * W, upscale
+    offsets = _subpixel_offsets(s)
+    cols = torch.arange(W, device=depth.device, dtype=depth.dtype)
+    rows = torch.arange(H, device=depth.device, dtype=depth.dtype)
+    trash = (HW + torch.arange(HW, device=depth.device) % _TRASH).view(1, H, W)
+    zbuf = depth.new_full((B, HW + _TRASH), float("inf"))
+    samples = []
+    for dv in offsets:
+        v = (rows + dv).clamp(0, H - 1).view(1, H, 1)
+        for du in offsets:
+            index, z = _splat_targets(depth[:, 0], M, c, (cols + du).clamp(0, W - 1).view(1, 1, W), v, trash.to(depth.dtype))
+            zbuf.scatter_reduce_(1, index, z.detach().view(B, HW), "amin")
+            samples.append((index, z.view(B, 1, HW)))
+    total = image.new_zeros(B, C + 1, HW + _TRASH)
+    count = image.new_zeros(B, 1, HW + _TRASH)
+    ones = count.new_ones(()).expand(B, 1, HW)
+    padded = _replicate_pad(image) if s > 1 else None
+    for k, (index, z) in enumerate(samples):
+        with torch.no_grad():
+            won = z.detach()[:, 0] == zbuf.gather(1, index)
+            index = torch.where(won, index, trash.view(1, HW)).unsqueeze(1)
+        if s == 1:
+            values = image
+        else:  # the bilinear image at the sample: along rows once per row offset, then along columns
+            if k % s == 0:
+                rows_at = _lerp_neighbour(padded, offsets[k // s], 2)
+            values = _lerp_neighbour(rows_at, offsets[k % s], 3)
+        total[:, :C].scatter_add_(2, index.expand(B, C, HW), values.reshape(B, C, HW))
+        total[:, C:].scatter_add_(2, index, z)
+        count.scatter_add_(2, index, ones)
+    count = count[..., :HW]
+    out = total[..., :HW] / count.clamp(min=1.0)  # the mean over exact ties
+    return out.reshape(B, C + 1, H, W), (count > 0).reshape(B, 1, H, W)
 
 
 def forward_warp(
@@ -260,12 +322,14 @@ def forward_warp(
     """Eq. 1, F_fwd: move every source point into the target camera and splat it with a z-buffer.
 
     src_image [B,C,H,W], src_depth [B,1,H,W], T_src_to_tgt [B,4,4], K [B,3,3]. Each point lands on
-    the nearest target pixel; where several land on one pixel the nearest (largest inverse depth,
-    `scatter_reduce` amax) wins. `upscale` = s > 1 splats s x s sub-pixel samples per source pixel to
-    close the holes left by magnification. Differentiable in image and depth values (not in position).
+    the nearest target pixel; where several land on one pixel the nearest (smallest z, `scatter_reduce`
+    amin) wins, exact ties averaged. `upscale` = s > 1 splats s x s sub-pixel samples per source pixel, at
+    `(j + (k + 0.5) / s - 0.5)` clamped to the image, with the bilinear image there and the pixel's own depth,
+    to close the holes left by magnification. Differentiable in image and depth values (not in position).
+    Computed in float32 at least, outside autocast; on a CPU in chunks of about `_SPLAT_CHUNK` pixels.
     """
     _check_shape("src_image", src_image, (None, None, None, None))
-    _check_finite("src_image", src_image)
+    check_finite("src_image", src_image)
     B, C, H, W = src_image.shape
     _check_depth("src_depth", src_depth)
     _check_shape("src_depth", src_depth, (B, 1, H, W))
@@ -274,33 +338,17 @@ def forward_warp(
     if not isinstance(upscale, int) or upscale < 1:
         raise ValueError(f"upscale must be an integer >= 1, got {upscale!r}")
 
-    if upscale == 1:
-        image, depth = src_image, src_depth
-        points = backproject(src_depth, K)
-    else:
-        pixels, image, depth = _subpixel_samples(src_image, src_depth, upscale)
-        points = _points_from_pixels(pixels, depth, K)
-    tgt_pixels, z = project(transform_points(T_src_to_tgt, points), K)
-
-    u = torch.round(tgt_pixels[:, 0]).long()
-    v = torch.round(tgt_pixels[:, 1]).long()
-    keep = (u >= 0) & (u < W) & (v >= 0) & (v < H) & (z[:, 0] > _Z_MIN)
-    index = (v.clamp(0, H - 1) * W + u.clamp(0, W - 1)).reshape(B, -1)
-    inv_z = torch.where(keep, 1.0 / z[:, 0].clamp(min=_Z_MIN), torch.zeros_like(z[:, 0])).reshape(B, -1)
-
-    # z-buffer: the largest inverse depth per target pixel
-    zbuf = torch.zeros(B, H * W, dtype=inv_z.dtype, device=inv_z.device)
-    zbuf = zbuf.scatter_reduce(1, index, inv_z.detach(), reduce="amax", include_self=True)
-    winner = keep.reshape(B, -1) & (inv_z.detach() == zbuf.gather(1, index))
-
-    values = torch.cat([image, z], 1).reshape(B, C + 1, -1)
-    weight = winner.to(values.dtype).unsqueeze(1)
-    idx = index.unsqueeze(1).expand(B, C + 1, -1)
-    total = torch.zeros(B, C + 1, H * W, dtype=values.dtype, device=values.device)
-    total = total.scatter_add(2, idx, values * weight)
-    count = torch.zeros(B, 1, H * W, dtype=values.dtype, device=values.device)
-    count = count.scatter_add(2, index.unsqueeze(1), weight)
-    valid = count > 0
-    out = total / count.clamp(min=1.0)  # mean over exact ties
-    out = out.reshape(B, C + 1, H, W)
-    return ForwardWarpResult(image=out[:, :C], depth=out[:, C:], valid=valid.reshape(B, 1, H, W))
+    dtype = torch.promote_types(torch.promote_types(src_image.dtype, src_depth.dtype), torch.float32)
+    src_image, src_depth = src_image.to(dtype), src_depth.to(dtype)
+    with torch.autocast(src_depth.device.type, enabled=False):
+        K, T = K.to(dtype), T_src_to_tgt.to(dtype)
+        M = K @ T[:, :3, :3] @ torch.linalg.inv_ex(K)[0]  # K R K^-1 [B,3,3]; inv_ex: no error check, no sync
+        c = K @ T[:, :3, 3:]  # K t [B,3,1]
+    step = B if src_image.is_cuda else max(1, _SPLAT_CHUNK // (H * W))
+    parts = [
+        _splat(src_image[i : i + step], src_depth[i : i + step], M[i : i + step], c[i : i + step], upscale)
+        for i in range(0, B, step)
+    ]
+    out = torch.cat([o for o, _ in parts]) if len(parts) > 1 else parts[0][0]
+    valid = torch.cat([v for _, v in parts]) if len(parts) > 1 else parts[0][1]
+    return ForwardWarpResult(image=out[:, :C], depth=out[:, C:], valid=valid)

@@ -31,6 +31,7 @@ from kornia.metrics import ssim
 
 from dacsac_lite.csac import box_pixels, csac_loss
 from dacsac_lite.geometry import check_intrinsics, pixels_to_grid
+from dacsac_lite.valuecheck import check_finite, check_values
 
 PAPER_GAMMAS = (0.3, 1.5)  # supplement: {gamma1, gamma2} = {0.3, 1.5} "based on cross-validation"
 SC_SFM_GAMMAS = (0.15, 0.425)  # SC-SfMLearner's 0.15 * L1 + 0.85 * (1 - SSIM) / 2 in this function's form
@@ -48,7 +49,7 @@ CYCLE_EPS = 1e-24  # Gordon et al.'s floor of the cycle-consistency denominators
 
 
 def _check(name: str, x: torch.Tensor, channels: int | None = None, like: torch.Tensor | None = None) -> None:
-    """x must be a finite float tensor [B,C,H,W] (C = `channels`), with the batch and size of `like`."""
+    """x must be a finite float tensor [B,C,H,W] (C = `channels`), with the batch and size of `like` (values: when `check_values()`)."""
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     if x.dim() != 4 or (channels is not None and x.shape[1] != channels):
@@ -56,8 +57,8 @@ def _check(name: str, x: torch.Tensor, channels: int | None = None, like: torch.
         raise ValueError(f"{name} must have shape {want}, got {list(x.shape)}")
     if like is not None and (x.shape[0] != like.shape[0] or x.shape[2:] != like.shape[2:]):
         raise ValueError(f"{name} has shape {list(x.shape)}, expected batch and size of {list(like.shape)}")
-    if x.is_floating_point() and not torch.isfinite(x).all():
-        raise ValueError(f"{name} contains NaN or inf")
+    if x.is_floating_point():
+        check_finite(name, x)
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -223,12 +224,12 @@ def height_prior_loss(
     if not isinstance(K, torch.Tensor):
         raise ValueError(f"K must be a tensor [{B},3,3], got {type(K)}")
     check_intrinsics(K, B)
-    if not (depth.detach().mean(dim=(1, 2, 3)) > 0).all():
+    if check_values() and not (depth.detach().mean(dim=(1, 2, 3)) > 0).all():
         raise ValueError("depth: every image needs a positive mean depth (L_h divides by it)")
     if not isinstance(boxes, (list, tuple)) or len(boxes) != B:
         raise ValueError(f"boxes must be a list of {B} tensors [N,4] (one per image)")
     height_prior = torch.as_tensor(height_prior, dtype=depth.dtype, device=depth.device)
-    if height_prior.numel() != 1 or not torch.isfinite(height_prior) or height_prior <= 0:
+    if height_prior.numel() != 1 or check_values() and not (torch.isfinite(height_prior) and height_prior > 0):
         raise ValueError(f"height_prior must be one positive finite number, got {height_prior}")
     px = box_pixels(boxes, H, W, depth.device)
     if len(px.count) == 0:
@@ -242,7 +243,9 @@ def height_prior_loss(
     h_box = row[:, 3] - row[:, 1]
     d_approx = K[image, 1, 1].to(depth.dtype) * height_prior.reshape(()) / h_box
     d_mean = depth.mean(dim=(1, 2, 3)).detach()[image]
-    return ((d_box - d_approx).abs() / d_mean).mean()
+    loss = ((d_box - d_approx).abs() / d_mean).mean()
+    # unchecked (inside the training step), a non-positive prior or mean depth gives NaN, which the trainer sees
+    return torch.where((height_prior > 0) & (d_mean > 0).all(), loss, torch.nan)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -39,6 +39,7 @@ from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
 from dacsac_lite.nets import DepthNet, MotionNet
+from dacsac_lite.valuecheck import check_finite, internal
 
 OVERRIDE_KEYS = ("depth", "pose", "residual")
 DEFAULT_HEIGHT_PRIOR = 1.5  # metres: a typical car height, Struct2Depth's object class
@@ -126,7 +127,7 @@ class PipelineOutput:
 
 
 def _check_batch(batch: Mapping) -> tuple[int, int, int, int]:
-    """batch needs images [B,S,3,H,W] (S >= 2) and K [B,3,3]; returns (B, S, H, W)."""
+    """batch needs images [B,S,3,H,W] (S >= 2) and K [B,3,3] (values: when `check_values()`); returns (B, S, H, W)."""
     for key in ("images", "K"):
         if key not in batch:
             raise KeyError(f"batch has no {key!r} (keys: {sorted(batch)})")
@@ -136,8 +137,7 @@ def _check_batch(batch: Mapping) -> tuple[int, int, int, int]:
     B, S, _, H, W = images.shape
     if not isinstance(K, torch.Tensor) or tuple(K.shape) != (B, 3, 3):
         raise ValueError(f"batch['K'] must be [{B},3,3], got {getattr(K, 'shape', type(K))}")
-    if not torch.isfinite(images).all():
-        raise ValueError("batch['images'] contains NaN or inf")
+    check_finite("batch['images']", images)
     return B, S, H, W
 
 
@@ -266,6 +266,15 @@ class DacsacModel(nn.Module):
         docstring). `pairs`: list of (i1, i2), default `default_pairs(S)`.
         """
         B, S, H, W = _check_batch(batch)
+        with internal():  # the calls below check shapes only (overrides: also values), see dacsac_lite.valuecheck
+            return self._forward(batch, residual_enabled, overrides, pairs, (B, S, H, W))
+
+    def _forward(
+        self, batch: Mapping, residual_enabled: bool, overrides: Mapping | None, pairs: Sequence[Pair] | None,
+        size: tuple[int, int, int, int],
+    ) -> PipelineOutput:
+        """The body of `forward` on a checked batch of `size` (B, S, H, W)."""
+        B, S, H, W = size
         images, K = batch["images"], batch["K"]
         overrides = dict(overrides or {})
         unknown = set(overrides) - set(OVERRIDE_KEYS)

@@ -7,11 +7,11 @@ from typing import Callable
 import numpy as np
 
 from dacsac_lite.data.cityscapes import KEEP_ROWS
-from dacsac_lite.data.prepare import Frame, crop_frame, resize_frame
+from dacsac_lite.data.frame import Frame, crop_frame, resize_frame
 
 LIBRARY = {
-    "check_prepared_intrinsics": ["dacsac_lite.data.prepare.crop_frame", "dacsac_lite.data.prepare.resize_frame"],
-    "check_disparity_to_depth": ["dacsac_lite.fullrun.read_cityscapes_depth"],
+    "check_prepared_intrinsics": ["dacsac_lite.data.frame.crop_frame", "dacsac_lite.data.frame.resize_frame"],
+    "check_disparity_to_depth": ["dacsac_lite.data.cityscapes.read_cityscapes_depth"],
 }
 
 

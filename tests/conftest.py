@@ -3,6 +3,8 @@
 import pytest
 import torch
 
+from dacsac_lite import valuecheck
+
 
 @pytest.fixture(scope="session", autouse=True)
 def one_thread():
@@ -11,3 +13,11 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def debug_value_checks():
+    """Every value check on, also inside the library's own calls (issue 20): a test meets a NaN where it starts."""
+    previous = valuecheck.set_debug(True)
+    yield
+    valuecheck.set_debug(previous)

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from dacsac_lite.data import cityscapes
+from dacsac_lite.data import cityscapes, fixtures
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.folders import SequenceFolder
 
@@ -128,3 +128,26 @@ def test_prepare_detections_where_no_gtFine(tmp_path):
     with pytest.raises(FileNotFoundError, match="aachen_000000_000002_leftImg8bit.json"):
         cityscapes.prepare_cityscapes(root, tmp_path / "o2", width=16, height=5, detections=tmp_path / "det",
                                       progress=False)  # fmt: skip
+
+
+def test_cityscapes_disparity_to_depth_hand_values(tmp_path):
+    png, camera = tmp_path / "d.png", tmp_path / "c.json"
+    cv2.imwrite(str(png), np.array([[0, 1, 257, 513]], np.uint16))  # none, d = 0 (none), d = 1, d = 2
+    camera.write_text(json.dumps(fixtures.cityscapes_camera(np.array([[100.0, 0, 2], [0, 100, 1], [0, 0, 1]]))))
+    depth = cityscapes.read_cityscapes_depth(png, camera)
+    b = fixtures.CITYSCAPES_BASELINE
+    np.testing.assert_allclose(depth, [[0.0, 0.0, 100 * b, 50 * b]], rtol=1e-6)
+
+
+def test_root_prepare_and_depth_test_frames(tmp_path):
+    root = fixtures.write_cityscapes(tmp_path / "cs", train_snippets=1, test_snippets=2, frames=3, height=24, width=64)
+    summary = cityscapes.prepare_cityscapes_root(root, tmp_path / "out", width=32, height=12, progress=False)
+    assert summary["train"]["sequences"] == 1 and summary["train"]["val"] == 0  # no validation split
+    assert len(fmt.read_boxes(tmp_path / "out" / "prepared" / "aachen_000000", 0))  # boxes from detections/
+    frames, depths = cityscapes.depth_test_frames(root)
+    assert len(frames) == len(depths) == 2  # the annotated frame of each test snippet
+    camera = root / "camera/test/berlin/berlin_000000_000001_camera.json"
+    np.testing.assert_array_equal(frames[0].K, cityscapes.read_camera(camera)[0])  # a crop at the top-left corner
+    assert frames[0].image.shape == (24, 64, 3) and depths[0].shape == (32, 64)  # top 75 %; depth at full size
+    with pytest.raises(FileNotFoundError, match="disparity"):
+        cityscapes.depth_test_frames(root, "val")

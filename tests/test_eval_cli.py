@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from dacsac_lite.cli import main
-from dacsac_lite.eval import motionseg, odometry, sceneflow
+from dacsac_lite.data import sceneflow_maps
+from dacsac_lite.eval import motionseg, odometry
 
 
 def _run(capsys, argv):
@@ -35,16 +36,16 @@ def test_eval_depth_json_and_table(tmp_path, capsys):
 def test_eval_sceneflow(tmp_path, capsys):
     name = "000000_10.png"
     full = np.ones((2, 3), dtype=bool)
-    gt = sceneflow.SceneFlowFrame(np.full((2, 3), 40.0), full, np.full((2, 3), 20.0), full,
+    gt = sceneflow_maps.SceneFlowFrame(np.full((2, 3), 40.0), full, np.full((2, 3), 20.0), full,
                                   np.stack([np.full((2, 3), 10.0), np.zeros((2, 3))]), full)
     g = tmp_path / "training"
-    sceneflow.write_disparity_png(g / "disp_occ_0" / name, gt.disp0)
-    sceneflow.write_disparity_png(g / "disp_occ_1" / name, gt.disp1)
-    sceneflow.write_flow_png(g / "flow_occ" / name, gt.flow)
+    sceneflow_maps.write_disparity_png(g / "disp_occ_0" / name, gt.disp0)
+    sceneflow_maps.write_disparity_png(g / "disp_occ_1" / name, gt.disp1)
+    sceneflow_maps.write_flow_png(g / "flow_occ" / name, gt.flow)
     (g / "obj_map").mkdir()
     cv2.imwrite(str(g / "obj_map" / name), np.array([[0, 0, 1], [0, 0, 1]], dtype=np.uint8))
-    est = sceneflow.SceneFlowFrame(np.array([[40.0, 45.0, 45.0], [40.0, 40.0, 40.0]]), full, gt.disp1, full, gt.flow, full)
-    sceneflow.write_frame(tmp_path / "pred", name, est)
+    est = sceneflow_maps.SceneFlowFrame(np.array([[40.0, 45.0, 45.0], [40.0, 40.0, 40.0]]), full, gt.disp1, full, gt.flow, full)
+    sceneflow_maps.write_frame(tmp_path / "pred", name, est)
     argv = ["eval", "sceneflow", "--pred", str(tmp_path / "pred"), "--gt", str(g)]
     out = json.loads(_run(capsys, argv + ["--json"]))
     assert out["d1"] == pytest.approx({"bg": 25.0, "fg": 50.0, "all": 100 / 3})  # outliers (0,1) bg, (0,2) fg

@@ -1,10 +1,11 @@
-"""KITTI 2015 formats and D1 / D2 / Fl / SF outlier rates (dacsac_lite.eval.sceneflow) on hand-computed cases."""
+"""D1 / D2 / Fl / SF outlier rates and the monocular conversion (dacsac_lite.eval.sceneflow) on hand-computed cases."""
 
 import cv2
 import numpy as np
 import pytest
 import torch
 
+from dacsac_lite.data import sceneflow_maps as maps
 from dacsac_lite.eval import sceneflow as sf
 
 
@@ -13,52 +14,6 @@ def test_outlier_rule():
     gt = np.array([10.0, 100.0, 50.0, 300.0, -40.0])
     # 3.0 is not > 3; 3.5 / 100 = 3.5 % <= 5 %; 3.5 / 50 = 7 %; 10 / 300 = 3.3 %; 4 / |-40| = 10 %
     np.testing.assert_array_equal(sf.is_outlier(err, gt), [False, False, True, False, True])
-
-
-def test_disparity_png_round_trip_with_invalid(tmp_path):
-    rng = np.random.default_rng(0)
-    disp = rng.integers(1, 65536, size=(5, 7)) / 256.0  # representable values
-    valid = rng.random((5, 7)) > 0.3
-    sf.write_disparity_png(tmp_path / "d.png", disp, valid)
-    back, back_valid = sf.read_disparity_png(tmp_path / "d.png")
-    np.testing.assert_array_equal(back_valid, valid)
-    np.testing.assert_array_equal(back[valid], disp[valid])
-    assert (back[~valid] == 0).all()
-    raw = cv2.imread(str(tmp_path / "d.png"), cv2.IMREAD_UNCHANGED)
-    assert raw.dtype == np.uint16 and raw.ndim == 2
-    # file -> read -> write reproduces the file exactly
-    sf.write_disparity_png(tmp_path / "d2.png", back, back_valid)
-    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "d2.png"), cv2.IMREAD_UNCHANGED), raw)
-
-
-def test_disparity_png_truncates_and_keeps_tiny_valid(tmp_path):
-    sf.write_disparity_png(tmp_path / "d.png", np.array([[10.7 / 256, 1e-4, 0.0]]))
-    raw = cv2.imread(str(tmp_path / "d.png"), cv2.IMREAD_UNCHANGED)
-    np.testing.assert_array_equal(raw, [[10, 1, 0]])  # truncation; max(d*256, 1); 0 = invalid
-
-
-def test_flow_png_round_trip_with_invalid(tmp_path):
-    rng = np.random.default_rng(1)
-    flow = (rng.integers(0, 65536, size=(2, 4, 6)) - 32768) / 64.0
-    valid = rng.random((4, 6)) > 0.3
-    sf.write_flow_png(tmp_path / "f.png", flow, valid)
-    back, back_valid = sf.read_flow_png(tmp_path / "f.png")
-    np.testing.assert_array_equal(back_valid, valid)
-    np.testing.assert_array_equal(back[:, valid], flow[:, valid])
-    assert (back[:, ~valid] == 0).all()
-    raw = cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_UNCHANGED)
-    assert (raw[~valid] == 0).all()  # invalid pixels are written as (0, 0, 0)
-    sf.write_flow_png(tmp_path / "f2.png", back, back_valid)
-    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "f2.png"), cv2.IMREAD_UNCHANGED), raw)
-
-
-def test_flow_png_channel_layout(tmp_path):
-    flow = np.zeros((2, 1, 1))
-    flow[0], flow[1] = 1.0, -2.0
-    sf.write_flow_png(tmp_path / "f.png", flow)
-    bgr = cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_UNCHANGED)[0, 0]
-    # KITTI: R = u * 64 + 2^15, G = v * 64 + 2^15, B = valid; OpenCV returns B, G, R
-    np.testing.assert_array_equal(bgr, [1, 32768 - 128, 32768 + 64])
 
 
 def test_interpolate_background_like_devkit():
@@ -80,14 +35,14 @@ def _hand_frames():
     full = np.ones((2, 3), dtype=bool)
     gt_valid0 = full.copy()
     gt_valid0[1, 0] = False
-    gt = sf.SceneFlowFrame(
+    gt = maps.SceneFlowFrame(
         disp0=np.full((2, 3), 40.0), disp0_valid=gt_valid0,
         disp1=np.full((2, 3), 20.0), disp1_valid=full,
         flow=np.stack([np.full((2, 3), 10.0), np.zeros((2, 3))]), flow_valid=full,
     )
     est_flow = gt.flow.copy()
     est_flow[1, 1, 0] = 4.0  # end-point error 4 > 3 and 40 % of |(10, 0)|
-    est = sf.SceneFlowFrame(
+    est = maps.SceneFlowFrame(
         disp0=np.array([[40.0, 45.0, 45.0], [40.0, 40.0, 42.0]]), disp0_valid=full,  # errors 5 (12.5 %), 2
         disp1=np.array([[20.0, 20.0, 20.0], [20.0, 20.0, 30.0]]), disp1_valid=full,  # error 10 (50 %)
         flow=est_flow, flow_valid=full,
@@ -119,7 +74,7 @@ def test_counts_are_summed_over_images_not_averaged():
     r = sf.evaluate_scene_flow([(gt, est, obj_map), (gt, gt, obj_map)])
     assert r["d1"]["all"] == pytest.approx(100 * 2 / 10)
     full = np.ones((2, 3), dtype=bool)
-    gt_all = sf.SceneFlowFrame(gt.disp0, full, gt.disp1, full, gt.flow, full)
+    gt_all = maps.SceneFlowFrame(gt.disp0, full, gt.disp1, full, gt.flow, full)
     r = sf.evaluate_scene_flow([(gt, est, obj_map), (gt_all, gt_all, obj_map)])
     assert r["d1"]["all"] == pytest.approx(100 * 2 / 11)  # the mean of the two rates would be 20 %
 
@@ -134,11 +89,11 @@ def test_invalid_estimates_are_interpolated():
 def test_folders_match_in_memory(tmp_path):
     gt, est, obj_map = _hand_frames()
     name = "000000_10.png"
-    sf.write_frame(tmp_path / "pred", name, est)
+    maps.write_frame(tmp_path / "pred", name, est)
     g = tmp_path / "gt"
-    sf.write_disparity_png(g / "disp_occ_0" / name, gt.disp0, gt.disp0_valid)
-    sf.write_disparity_png(g / "disp_occ_1" / name, gt.disp1, gt.disp1_valid)
-    sf.write_flow_png(g / "flow_occ" / name, gt.flow, gt.flow_valid)
+    maps.write_disparity_png(g / "disp_occ_0" / name, gt.disp0, gt.disp0_valid)
+    maps.write_disparity_png(g / "disp_occ_1" / name, gt.disp1, gt.disp1_valid)
+    maps.write_flow_png(g / "flow_occ" / name, gt.flow, gt.flow_valid)
     (g / "obj_map").mkdir()
     cv2.imwrite(str(g / "obj_map" / name), obj_map.astype(np.uint8))
     assert sf.evaluate_folders(tmp_path / "pred", g) == sf.evaluate_scene_flow([(gt, est, obj_map)])
@@ -146,35 +101,15 @@ def test_folders_match_in_memory(tmp_path):
         sf.evaluate_folders(tmp_path / "pred", g, kind="noc")
 
 
-def test_depth_to_disparity():
-    # f b / z = 720 * 0.54 / 10
-    assert sf.depth_to_disparity(np.array([10.0]), 720.0)[0] == pytest.approx(38.88)
-
-
 def _K():
     return torch.tensor([[[100.0, 0.0, 2.0], [0.0, 100.0, 1.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
-
-
-def test_motion_to_scene_flow_forward_motion_and_residual():
-    depth = torch.full((1, 1, 3, 5), 10.0, dtype=torch.float64)
-    T = torch.eye(4, dtype=torch.float64)[None]
-    T[0, 2, 3] = -1.0  # the camera moves 1 m forward: X_{t+1} = X_t - (0, 0, 1)
-    residual = torch.zeros(1, 3, 3, 5, dtype=torch.float64)
-    residual[0, 0, 1, 4] = 1.0  # the object point at (u=4, v=1) moves 1 m to the right
-    z1, flow = sf.motion_to_scene_flow(depth, T, _K(), residual)
-    assert torch.allclose(z1, torch.full_like(z1, 9.0))
-    # principal point (u=2, v=1) does not move; u=0: x = -0.2 m -> u' = 2 - 100 * 0.2 / 9
-    assert flow[0, :, 1, 2].abs().max() < 1e-12
-    assert flow[0, 0, 1, 0].item() == pytest.approx(-2.0 * (10 / 9 - 1))
-    # u=4: x = 0.2 m + 1 m residual -> u' = 2 + 100 * 1.2 / 9
-    assert flow[0, 0, 1, 4].item() == pytest.approx(2 + 120 / 9 - 4)
 
 
 def test_frame_from_motion_fixes_scale_by_median():
     depth = torch.full((1, 1, 3, 5), 10.0, dtype=torch.float64)  # the model's scale: 2x the truth
     T = torch.eye(4, dtype=torch.float64)[None]
     T[0, 2, 3] = -1.0
-    gt_d0 = sf.depth_to_disparity(np.full((3, 5), 5.0), 100.0)
+    gt_d0 = maps.depth_to_disparity(np.full((3, 5), 5.0), 100.0)
     frame, scale = sf.frame_from_motion(depth, T, _K(), None, gt_d0, np.ones((3, 5), bool))
     assert scale == pytest.approx(2.0)
     np.testing.assert_allclose(frame.disp0, gt_d0)

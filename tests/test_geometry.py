@@ -15,6 +15,8 @@ from dacsac_lite.geometry import (
     project,
 )
 
+from forward_warp_reference import forward_warp_reference
+
 
 def _K(B=1, H=8, W=12, f=10.0, dtype=torch.float32):
     K = torch.tensor([[f, 0.0, (W - 1) / 2], [0.0, f, (H - 1) / 2], [0.0, 0.0, 1.0]], dtype=dtype)
@@ -199,3 +201,59 @@ def test_pose_vec2mat_and_forward_warp_reject_nan():
         pose_vec2mat(torch.tensor([[0.0, 0.0, float("nan"), 0.0, 0.0, 0.0]]))
     with pytest.raises(ValueError, match="src_image contains NaN or inf"):
         forward_warp(torch.full((1, 3, 8, 12), float("nan")), torch.ones(1, 1, 8, 12), torch.eye(4)[None], _K())
+
+
+# issue 20: the splat computed offset by offset gives what the all-samples-at-once splat gave
+
+
+def test_forward_warp_upscale2_hand_case_nearer_surface_and_tie_mean():
+    # the scene of test_forward_warp_keeps_nearer_surface with 2x2 samples per pixel at offsets +-0.25: the near
+    # point's four samples (depth 2) and the far point's (depth 4) all land on (3, 8); the near ones win and tie
+    # (same z), so the image there is their mean: bilinear at (3 +- 0.25, 4 +- 0.25) of a single 1 at (3, 4) is
+    # 0.75 * 0.75 for each sample
+    H, W, f = 8, 12, 10.0
+    K = _K(H=H, W=W, f=f)
+    depth = torch.full((1, 1, H, W), 4.0)
+    img = torch.zeros(1, 1, H, W)
+    depth[0, 0, 3, 4], img[0, 0, 3, 4] = 2.0, 1.0
+    img[0, 0, 3, 6] = 0.5
+    T = torch.eye(4).unsqueeze(0)
+    T[0, 0, 3] = 0.8
+    out = forward_warp(img, depth, T, K, upscale=2)
+    assert out.valid[0, 0, 3, 8]
+    assert out.depth[0, 0, 3, 8].item() == pytest.approx(2.0)
+    assert out.image[0, 0, 3, 8].item() == pytest.approx(0.5625)
+    ref_image, ref_depth, ref_valid = forward_warp_reference(img, depth, T, K, upscale=2)
+    assert torch.equal(out.valid, ref_valid)
+    assert torch.allclose(out.image, ref_image, atol=1e-6) and torch.allclose(out.depth, ref_depth, atol=1e-6)
+
+
+def test_forward_warp_upscale2_identity_averages_the_bilinear_samples():
+    # identity: every sample lands on its own pixel, the four tie; on an image u^2 the mean of the samples at
+    # u +- 0.25 is 0.75 u^2 + 0.125 ((u - 1)^2 + (u + 1)^2) = u^2 + 0.25 inside; at u = 0 the samples sit at 0
+    # (clamped) and 0.25: (0 + 0.25) / 2; at u = W - 1 = 5 at 4.75 (0.25 * 16 + 0.75 * 25) and 5 (clamped)
+    H, W = 4, 6
+    u = torch.arange(W, dtype=torch.float32)
+    img = (u**2).expand(1, 1, H, W).clone()
+    depth = 1.0 + torch.rand(1, 1, H, W)
+    out = forward_warp(img, depth, torch.eye(4)[None], _K(H=H, W=W), upscale=2)
+    want = torch.cat([torch.tensor([0.125]), u[1:-1] ** 2 + 0.25, torch.tensor([(22.75 + 25.0) / 2])])
+    assert out.valid.all() and torch.allclose(out.depth, depth)
+    assert torch.allclose(out.image[0, 0], want.expand(H, W), atol=1e-5)
+
+
+def test_forward_warp_gradients_match_the_reference():
+    g = torch.Generator().manual_seed(3)
+    H, W = 12, 16
+    K = _K(H=H, W=W, f=12.0)
+    T = pose_vec2mat(torch.tensor([[0.05, -0.02, 0.3, 0.01, 0.02, -0.01]]))
+    weights = torch.rand(1, 4, H, W, generator=g)
+    grads = []
+    for splat in (lambda *a: forward_warp(*a, upscale=2), lambda *a: forward_warp_reference(*a, upscale=2)):
+        img = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(0)).requires_grad_()
+        depth = (2.0 + torch.rand(1, 1, H, W, generator=torch.Generator().manual_seed(1))).requires_grad_()
+        out = splat(img, depth, T, K)
+        image, dep = (out.image, out.depth) if hasattr(out, "image") else out[:2]
+        (torch.cat([image, dep], 1) * weights).sum().backward()
+        grads.append((img.grad, depth.grad))
+    assert torch.allclose(grads[0][0], grads[1][0], atol=1e-5) and torch.allclose(grads[0][1], grads[1][1], atol=1e-5)

@@ -101,3 +101,23 @@ def test_inverse_warp_pixels_are_the_ground_truth_flow(world):
     v, u = torch.meshgrid(torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32), indexing="ij")
     flow = out.pixels[0] - torch.stack([u, v])
     assert (flow - seq.flow[TGT]).abs().max() < 0.02
+
+
+@pytest.mark.parametrize("upscale", [1, 2])
+def test_forward_warp_matches_the_reference_splat_on_the_world(world, upscale):
+    """Issue 20: the splat computed offset by offset against the all-samples-at-once one it replaced."""
+    from forward_warp_reference import forward_warp_reference
+
+    seq = world["seq"]
+    src = torch.cat([seq.images[TGT : TGT + 1], seq.moving_masks[TGT : TGT + 1].float()], 1)
+    args = (src, seq.depth[TGT : TGT + 1], world["T_tgt_to_src"], world["K"])
+    out = forward_warp(*args, upscale=upscale)
+    image, depth, valid = forward_warp_reference(*args, upscale)
+    holes, ref_holes = (~out.valid).float().mean(), (~valid).float().mean()
+    assert abs(holes - ref_holes) <= 0.002  # the same hole fraction within 0.2 %
+    assert (out.valid == valid).float().mean() >= 0.998
+    both = out.valid & valid
+    # the same winner almost everywhere: a pixel may differ where a point lies within float rounding of a
+    # pixel boundary or of another point's depth
+    same = ((out.depth - depth).abs() <= 1e-5 * depth) & ((out.image - image).abs() <= 1e-4).all(1, keepdim=True)
+    assert same[both].float().mean() >= 0.999

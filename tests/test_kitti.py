@@ -10,6 +10,7 @@ import pytest
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data import kitti
 from dacsac_lite.data.folders import SequenceFolder
+from dacsac_lite.data.sceneflow_maps import write_disparity_png, write_flow_png
 from dacsac_lite.eval import odometry, sceneflow
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -89,9 +90,9 @@ def write_kitti_sceneflow(root: Path, calib_root: Path, frames: int = 2, width: 
             cv2.imwrite(str(path), rng.integers(0, 256, (height, width, 3), dtype=np.uint8))
         disp = rng.uniform(1, 50, (height, width))
         valid = rng.uniform(size=(height, width)) > 0.3
-        sceneflow.write_disparity_png(training / "disp_occ_0" / name, disp, valid)
-        sceneflow.write_disparity_png(training / "disp_occ_1" / name, disp * 0.9, valid)
-        sceneflow.write_flow_png(training / "flow_occ" / name, rng.uniform(-20, 20, (2, height, width)), valid)
+        write_disparity_png(training / "disp_occ_0" / name, disp, valid)
+        write_disparity_png(training / "disp_occ_1" / name, disp * 0.9, valid)
+        write_flow_png(training / "flow_occ" / name, rng.uniform(-20, 20, (2, height, width)), valid)
         obj = np.zeros((height, width), np.uint8)
         obj[2:6, 4:10] = 1  # one object: columns 4..9, rows 2..5
         (training / "obj_map").mkdir(exist_ok=True)
@@ -452,3 +453,16 @@ def test_zero_filled_or_non_finite_velodyne_scans_are_refused(tmp_path):
     points[3, 1] = 1.0
     points.tofile(path)
     np.testing.assert_array_equal(kitti.read_velodyne(path), points)
+
+
+def test_kitti_root_and_the_eigen_test_frames(tmp_path):
+    raw = write_kitti_raw(tmp_path / "raw", drives=(1,), frames=2)
+    src = kitti.KittiRoot.find(tmp_path)
+    assert src.raw == raw and src.eigen_test is None and src.scene_flow is None and src.odometry is None
+    assert kitti.KittiRoot.find(raw).raw == raw  # a raw root itself
+    split = kitti.all_frames_split(raw, tmp_path / "all.txt")
+    assert kitti.read_eigen_test_files(split) == [(f"{DATE}/{DATE}_drive_0001_sync", f, 2) for f in (0, 1)]
+    frames = kitti.eigen_test_frames(raw, split)
+    calib = kitti.read_calib(raw / DATE)
+    assert len(frames) == 2 and frames[0].image.shape[:2] == calib.image_size(2)
+    np.testing.assert_array_equal(frames[1].K, calib.P_rect(2)[:, :3])

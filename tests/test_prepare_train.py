@@ -3,14 +3,13 @@ of `dacsac_lite.data.fixtures` (their readers must give back the world's depth) 
 
 import json
 
-import cv2
 import numpy as np
 import pytest
 import torch
 from test_kitti import DATE, write_kitti_raw
 
 from dacsac_lite import fullrun
-from dacsac_lite.data import fixtures, kitti
+from dacsac_lite.data import cityscapes, fixtures, kitti
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.train.checkpoint import load_checkpoint
@@ -87,21 +86,12 @@ def test_waymo_fixture_lidar_gives_back_the_world_depth(tmp_path):
     np.testing.assert_allclose(fmt.read_intrinsics(seq), world.K.numpy(), rtol=1e-6)
 
 
-def test_cityscapes_disparity_to_depth_hand_values(tmp_path):
-    png, camera = tmp_path / "d.png", tmp_path / "c.json"
-    cv2.imwrite(str(png), np.array([[0, 1, 257, 513]], np.uint16))  # none, d = 0 (none), d = 1, d = 2
-    camera.write_text(json.dumps(fixtures.cityscapes_camera(np.array([[100.0, 0, 2], [0, 100, 1], [0, 0, 1]]))))
-    depth = fullrun.read_cityscapes_depth(png, camera)
-    b = fixtures.CITYSCAPES_BASELINE
-    np.testing.assert_allclose(depth, [[0.0, 0.0, 100 * b, 50 * b]], rtol=1e-6)
-
-
 def test_cityscapes_fixture_depth_is_the_world_depth(tmp_path):
     root = fixtures.write_cityscapes(tmp_path, train_snippets=0, test_snippets=1, frames=3, height=24, width=64)
     world = render_sequence(3, 24, 64, seed=50)
     stem = "berlin_000000_000001"
-    depth = fullrun.read_cityscapes_depth(root / "disparity/test/berlin" / f"{stem}_disparity.png",
-                                          root / "camera/test/berlin" / f"{stem}_camera.json")  # fmt: skip
+    depth = cityscapes.read_cityscapes_depth(root / "disparity/test/berlin" / f"{stem}_disparity.png",
+                                             root / "camera/test/berlin" / f"{stem}_camera.json")  # fmt: skip
     assert depth.shape == (32, 64) and not depth[24:].any()  # the bonnet rows have no disparity
     z, d = world.depth[1, 0].numpy(), depth[:24]
     near = z < fixtures.LIDAR_RANGE

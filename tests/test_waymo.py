@@ -176,3 +176,14 @@ def test_malformed_range_image_named(tmp_path):
 def test_bad_jpeg_named():
     with pytest.raises(ValueError, match="timestamp 7"):
         waymo.decode_jpeg(b"\x00\x01", "timestamp 7")
+
+
+def test_prepare_waymo_root(tmp_path):
+    from dacsac_lite.data import fixtures
+
+    root = fixtures.write_waymo(tmp_path / "wod", training=2, validation=1, frames=2, height=32, width=48)
+    summary = waymo.prepare_waymo_root(root, tmp_path / "out", width=24, height=16, progress=False)
+    assert summary["training"]["sequences"] == 2 and summary["validation"]["val"] == 1
+    assert fmt.read_split(tmp_path / "out" / "validation", "val") == ["validation_segment_0000"]
+    assert not (tmp_path / "out" / "validation" / "train.txt").exists()  # all of validation/ is evaluation data
+    assert fmt.read_image(tmp_path / "out" / "prepared" / "training_segment_0001" / "000000.png").shape == (16, 24, 3)

@@ -10,10 +10,9 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from dacsac_lite.data.cityscapes import KEEP_ROWS
+from dacsac_lite.data.cityscapes import KEEP_ROWS, read_cityscapes_depth
 from dacsac_lite.data.fixtures import cityscapes_camera
-from dacsac_lite.data.prepare import Frame, crop_frame, resize_frame
-from dacsac_lite.fullrun import read_cityscapes_depth
+from dacsac_lite.data.frame import Frame, crop_frame, resize_frame
 
 
 def check_prepared_intrinsics(fn: Callable[[np.ndarray, int, int, int, int], np.ndarray]) -> None:

@@ -1,5 +1,6 @@
 """Cityscapes reader: `leftImg8bit_sequence` snippets with `camera/*.json` intrinsics, the ego-car crop, and
-boxes from `gtFine` instance ids or detections, written to the prepared format (DESIGN §5).
+boxes from `gtFine` instance ids or detections, written to the prepared format (DESIGN §5); the ground-truth
+depth of the `disparity` maps.
 
 Layout, as Cityscapes distributes it (Cordts et al., CVPR 2016):
 
@@ -7,7 +8,12 @@ Layout, as Cityscapes distributes it (Cordts et al., CVPR 2016):
 ROOT/leftImg8bit_sequence/<split>/<city>/<city>_<seq:06d>_<frame:06d>_leftImg8bit.png   30-frame snippets
 ROOT/camera/<split>/<city>/<city>_<seq>_<frame>_camera.json      intrinsic {fx, fy, u0, v0}, extrinsic {...}
 ROOT/gtFine/<split>/<city>/<city>_<seq>_<frame>_gtFine_instanceIds.png  (the annotated 20th frame)
+ROOT/disparity/<split>/<city>/<city>_<seq>_<frame>_disparity.png      uint16 p, d = (p - 1) / 256 for p > 0
+ROOT/detections/<split>/<city>/<city>_<seq>_<frame>_leftImg8bit.json|.txt   optional box source (not shipped)
 ```
+
+Depth (Table 6): the test frames that have a disparity map (1525 in the real set), depth `= baseline f_x / d`
+(the dataset's disparity encoding, as ManyDepth's ground truth).
 
 Crop: SfMLearner's `cityscapes_loader.py` (Zhou et al. 2017, `crop_bottom=True`, "get rid of the car
 logo") keeps the top 75 % of the rows; the bonnet of the ego car fills the bottom of every frame. We crop
@@ -31,7 +37,7 @@ from tqdm.auto import tqdm
 
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.format import read_image
-from dacsac_lite.data.prepare import (
+from dacsac_lite.data.frame import (
     Frame,
     crop_frame,
     find_detection_file,
@@ -160,3 +166,45 @@ def prepare_cityscapes(
     frames = sum(len(s.frames) for s in snippets)
     return {"sequences": len(snippets), "frames": frames, "frames_with_gtFine": with_gt, "train": len(train),
             "val": len(val)}  # fmt: skip
+
+
+# ----------------------------------------------------------------------------------------------
+# A whole root (the full run's input) and the ground-truth depth
+# ----------------------------------------------------------------------------------------------
+
+
+def prepare_cityscapes_root(root: Path, out: Path, width: int, height: int, progress: bool = True) -> dict:
+    """The train snippets into `out/prepared`, without a validation split (the prepared Cityscapes frames have no
+    depth to validate on); boxes from gtFine and, where the root has `detections/`, from its detections."""
+    detections = Path(root) / "detections"
+    return {"train": prepare_cityscapes(
+        root, Path(out) / "prepared", split="train", width=width, height=height,
+        detections=detections if detections.is_dir() else None, val_fraction=0.0, progress=progress)}  # fmt: skip
+
+
+def read_cityscapes_depth(disparity_png: Path, camera_json: Path) -> np.ndarray:
+    """Cityscapes ground-truth depth [H,W] (0 = none): `baseline f_x / d`, `d = (p - 1) / 256` for p > 0."""
+    p = read_instance_png(disparity_png).astype(np.float64)  # a single-channel 16-bit PNG
+    K, extrinsic = read_camera(camera_json)
+    if "baseline" not in extrinsic:
+        raise ValueError(f"Cityscapes camera file {camera_json} has no extrinsic baseline")
+    d = np.where(p > 0, (p - 1.0) / 256.0, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.where(d > 0, extrinsic["baseline"] * K[0, 0] / d, 0.0).astype(np.float32)
+
+
+def depth_test_frames(root: Path, split: str = "test") -> tuple[list[Frame], list[np.ndarray]]:
+    """Every `split` frame with a disparity map -> (its top `KEEP_ROWS`, as prepared; its depth [H,W] at full size)."""
+    root = Path(root)
+    files = sorted((root / "disparity" / split).glob("*/*_disparity.png"))
+    if not files:
+        raise FileNotFoundError(f"no Cityscapes disparity map: {root / 'disparity' / split}/<city>/*_disparity.png")
+    frames, depths = [], []
+    for path in files:
+        city, stem = path.parent.name, path.name.removesuffix("_disparity.png")
+        camera = root / "camera" / split / city / f"{stem}_camera.json"
+        image = read_image(root / "leftImg8bit_sequence" / split / city / f"{stem}_leftImg8bit.png")
+        h, w = image.shape[:2]
+        frames.append(crop_frame(Frame(image, read_camera(camera)[0]), 0, 0, w, int(h * KEEP_ROWS)))
+        depths.append(read_cityscapes_depth(path, camera))
+    return frames, depths

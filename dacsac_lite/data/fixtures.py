@@ -11,7 +11,7 @@ Every writer turns one rendered sequence into the files a sensor would have prod
   `lidar_every`-th row, placed on its pixel's ray, so each reader projects it back onto that pixel with that
   depth (KITTI: the devkit's 1-based pixels, `round(u) - 1`; Waymo: `floor(u)` of a range-image ray);
 - stereo (KITTI scene flow, Cityscapes): disparity `f b / z`, and for KITTI 2015 the disparity and flow of the
-  moved points at t+1 (`eval.sceneflow.motion_to_scene_flow` with the world's own motion);
+  moved points at t+1 (`data.sceneflow_maps.motion_to_scene_flow` with the world's own motion);
 - boxes: the world's tight car boxes, as detections (Cityscapes, Waymo) or object maps (KITTI 2015).
 """
 
@@ -27,7 +27,12 @@ import torch
 from dacsac_lite import geometry
 from dacsac_lite.data.synthetic import SyntheticSequence, render_sequence
 from dacsac_lite.data.waymo import OPENCV_TO_WAYMO
-from dacsac_lite.eval import sceneflow
+from dacsac_lite.data.sceneflow_maps import (
+    depth_to_disparity,
+    motion_to_scene_flow,
+    write_disparity_png,
+    write_flow_png,
+)
 
 LIDAR_RANGE = 80.0  # metres: no return beyond (the synthetic sky is 85 m away)
 KITTI_DATE = "2011_09_26"
@@ -119,13 +124,13 @@ def write_kitti_sceneflow_pair(root: Path, calib_root: Path, index: int, seq: Sy
     K = seq.K.double()[None]
     depth = seq.depth[0:1].double()
     T01 = geometry.invert_pose(seq.cam_to_world[1:2].double()) @ seq.cam_to_world[0:1].double()
-    z1, flow = sceneflow.motion_to_scene_flow(depth, T01, K, seq.residual[0:1].double())
+    z1, flow = motion_to_scene_flow(depth, T01, K, seq.residual[0:1].double())
     z0, z1, flow = depth[0, 0].numpy(), z1[0, 0].numpy(), flow[0].numpy()
     focal = float(K[0, 0, 0])
     valid = (z0 < LIDAR_RANGE) & seq.flow_valid[0, 0].numpy() & (z1 > 1e-3)
-    sceneflow.write_disparity_png(training / "disp_occ_0" / name, sceneflow.depth_to_disparity(z0, focal), valid)
-    sceneflow.write_disparity_png(training / "disp_occ_1" / name, sceneflow.depth_to_disparity(z1, focal), valid)
-    sceneflow.write_flow_png(training / "flow_occ" / name, flow, valid)
+    write_disparity_png(training / "disp_occ_0" / name, depth_to_disparity(z0, focal), valid)
+    write_disparity_png(training / "disp_occ_1" / name, depth_to_disparity(z1, focal), valid)
+    write_flow_png(training / "flow_occ" / name, flow, valid)
     _write_png(training / "obj_map" / name, seq.instance_masks[0, 0].numpy().astype(np.uint8))
     H, W = seq.images.shape[-2:]
     calib = Path(calib_root) / "training" / "calib_cam_to_cam" / f"{index:06d}.txt"
@@ -155,7 +160,7 @@ def write_kitti(
     odometry_frames: int = 120,
     odometry_size: tuple[int, int] = (32, 104),
 ) -> Path:
-    """A KITTI root in the layout of `fullrun` (see `fullrun.KITTI_LAYOUT`): `raw/` (a training drive and an
+    """A KITTI root in the layout of `kitti.KittiRoot`: `raw/` (a training drive and an
     Eigen test drive of `frames` frames each), `splits/eigen_test_files.txt`, `scene_flow/` + `scene_flow_calib/`
     (`sceneflow_pairs` pairs; 0 = none) and `odometry/` (sequence 09 of `odometry_frames` frames at
     `odometry_size` (height, width); 0 = none; the devkit's segments need at least 100 m, about 110 frames)."""

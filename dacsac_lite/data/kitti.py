@@ -1,5 +1,6 @@
 """KITTI readers: raw drives (images, Velodyne scans, calibration, LiDAR ground-truth depth), the community's
-split files, KITTI odometry and KITTI scene flow 2015, each written to the prepared format (DESIGN §5).
+split files, KITTI odometry and KITTI scene flow 2015, each written to the prepared format (DESIGN §5), and a
+whole KITTI root (`KittiRoot`: the parts in one folder, as the full run takes them).
 
 Layouts, as KITTI distributes them (Geiger, Lenz, Stiller, Urtasun, IJRR 2013; Menze & Geiger, CVPR 2015):
 
@@ -29,7 +30,7 @@ from tqdm.auto import tqdm
 
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.format import read_image  # the image reader of every layout here: float32 [H,W,3] in [0,1]
-from dacsac_lite.data.prepare import (
+from dacsac_lite.data.frame import (
     Frame,
     find_detection_file,
     read_instance_png,
@@ -41,7 +42,7 @@ from dacsac_lite.data.prepare import (
     write_frame,
     write_splits,
 )
-from dacsac_lite.eval import odometry, sceneflow
+from dacsac_lite.data.sceneflow_maps import SceneFlowFrame, read_frame, read_obj_map
 
 # ----------------------------------------------------------------------------------------------
 # Calibration
@@ -406,9 +407,9 @@ def prepare_kitti_raw(
 
 
 def read_odometry_poses(path: Path) -> np.ndarray:
-    """KITTI odometry ground truth `poses/<NN>.txt` -> camera-0-to-world [N,4,4] (`eval.odometry`'s reader)."""
+    """KITTI odometry ground truth `poses/<NN>.txt` -> camera-0-to-world [N,4,4] (`format.read_pose_file`)."""
     try:
-        return odometry.read_pose_file(path)
+        return fmt.read_pose_file(path)
     except ValueError as err:
         raise ValueError(f"malformed KITTI pose file {path}: {err}") from err
 
@@ -474,11 +475,11 @@ def prepare_kitti_odometry(
 
 @dataclass
 class SceneFlowSample:
-    """One KITTI 2015 training frame: the image pair, its ground truth (`eval.sceneflow`'s maps), obj_map, K."""
+    """One KITTI 2015 training frame: the image pair, its ground truth (`sceneflow_maps`), obj_map, K."""
 
     image_10: np.ndarray  # [H,W,3] float32, frame t
     image_11: np.ndarray  # [H,W,3] float32, frame t+1
-    gt: sceneflow.SceneFlowFrame  # disp_occ_0 (D1), disp_occ_1 (D2), flow_occ (Fl), with valid masks
+    gt: SceneFlowFrame  # disp_occ_0 (D1), disp_occ_1 (D2), flow_occ (Fl), with valid masks
     obj_map: np.ndarray  # [H,W] int32, 0 = background, > 0 = object
     K: np.ndarray | None  # [3,3] `P_rect_02[:, :3]` of the calibration file, None without calib_root
 
@@ -503,11 +504,11 @@ def read_sceneflow_sample(root: Path, index: int, calib_root: Path | None = None
     if kind not in ("occ", "noc"):
         raise ValueError(f"kind must be 'occ' or 'noc', got {kind!r}")
     folder, name = Path(root) / "training", f"{index:06d}_10.png"
-    gt = sceneflow.read_frame(folder / f"disp_{kind}_0" / name, folder / f"disp_{kind}_1" / name,
-                              folder / f"flow_{kind}" / name)  # fmt: skip
+    gt = read_frame(folder / f"disp_{kind}_0" / name, folder / f"disp_{kind}_1" / name,
+                    folder / f"flow_{kind}" / name)  # fmt: skip
     image_10 = read_image(folder / "image_2" / name)
     image_11 = read_image(folder / "image_2" / f"{index:06d}_11.png")
-    obj_map = sceneflow.read_obj_map(folder / "obj_map" / name)
+    obj_map = read_obj_map(folder / "obj_map" / name)
     for what, array in (("image_11", image_11), ("obj_map", obj_map), ("disp_0", gt.disp0)):
         if array.shape[:2] != image_10.shape[:2]:
             raise ValueError(f"{what} of KITTI scene flow frame {index} is {array.shape[:2]}, "
@@ -543,3 +544,89 @@ def prepare_kitti_sceneflow(
         names.append(seq.name)
     train, val = write_splits(out_dir, names, val_fraction, seed)
     return {"sequences": len(names), "frames": 2 * len(names), "train": len(train), "val": len(val)}
+
+
+# ----------------------------------------------------------------------------------------------
+# A KITTI root: every part in the folder its distributor ships it as (the full run's input)
+# ----------------------------------------------------------------------------------------------
+
+ODOMETRY_SEQUENCES = ("09", "10")  # the test sequences of Tables 7 and 8
+
+
+@dataclass(frozen=True)
+class KittiRoot:
+    """Where the parts of a KITTI root are; None = not there. Optional parts add tables to the full run:
+
+    ```
+    ROOT/raw/<date>/...                      KITTI raw; or ROOT itself is the raw root
+    ROOT/splits/eigen_test_files.txt         Eigen test split (+ static_frames.txt, test_scenes.txt)
+    ROOT/instances/ or ROOT/detections/      optional box source of the raw frames (configs/splits/README.md)
+    ROOT/scene_flow/training/, ROOT/scene_flow_calib/training/   optional: Tables 4, 5 (KITTI 2015)
+    ROOT/odometry/sequences/, ROOT/odometry/poses/               optional: Tables 7, 8 (sequences 09, 10)
+    ```
+    """
+
+    raw: Path
+    eigen_test: Path | None
+    static_frames: Path | None
+    test_scenes: Path | None
+    instances: Path | None
+    detections: Path | None
+    scene_flow: Path | None
+    scene_flow_calib: Path | None
+    odometry: Path | None
+
+    @classmethod
+    def find(cls, root: Path) -> KittiRoot:
+        root = Path(root)
+        if not root.is_dir():
+            raise FileNotFoundError(f"KITTI root not found: {root}")
+
+        def part(*names: str) -> Path | None:
+            path = root.joinpath(*names)
+            return path if path.exists() else None
+
+        return cls(raw=part("raw") or root, eigen_test=part("splits", "eigen_test_files.txt"),
+                   static_frames=part("splits", "static_frames.txt"), test_scenes=part("splits", "test_scenes.txt"),
+                   instances=part("instances"), detections=part("detections"), scene_flow=part("scene_flow"),
+                   scene_flow_calib=part("scene_flow_calib"), odometry=part("odometry"))  # fmt: skip
+
+
+def prepare_kitti_root(root: Path, out: Path, width: int, height: int, progress: bool = True) -> dict:
+    """A `KittiRoot` -> `out/prepared` (raw minus the Eigen test drives) and, where present, `out/scene_flow`
+    (KITTI 2015) and `out/odometry` (sequences 09, 10), each at `width x height`."""
+    src, out = KittiRoot.find(root), Path(out)
+    summary = {"raw": prepare_kitti_raw(
+        src.raw, out / "prepared", width=width, height=height, eigen_test=src.eigen_test,
+        static_frames=src.static_frames, test_scenes=src.test_scenes, instances=src.instances,
+        detections=src.detections, progress=progress,
+    )}  # fmt: skip
+    if src.scene_flow is not None and src.scene_flow_calib is not None:
+        summary["scene_flow"] = prepare_kitti_sceneflow(src.scene_flow, out / "scene_flow", src.scene_flow_calib,
+                                                        width=width, height=height, progress=progress)  # fmt: skip
+    if src.odometry is not None:
+        numbers = [n for n in ODOMETRY_SEQUENCES if (src.odometry / "sequences" / n).is_dir()]
+        if numbers:
+            summary["odometry"] = prepare_kitti_odometry(src.odometry, out / "odometry", sequences=numbers,
+                                                         width=width, height=height, progress=progress)  # fmt: skip
+    return summary
+
+
+def all_frames_split(raw: Path, path: Path) -> Path:
+    """Write every left-camera frame of a raw root as an Eigen-format split file (`<date>/<drive> <frame> l`)."""
+    lines = [f"{d.calib_dir.name}/{d.name} {f:010d} l\n" for d in list_drives(raw) for f in d.frames(2)]
+    path.write_text("".join(lines))
+    return path
+
+
+def eigen_test_frames(raw_dir: Path, split_file: Path) -> list[Frame]:
+    """The source frame (image, K = `P_rect[:, :3]` of its camera) of every line of an Eigen-format split file."""
+    raw_dir = Path(raw_dir)
+    calibs: dict[str, KittiCalib] = {}
+    frames = []
+    for folder, frame, cam in read_eigen_test_files(split_file):
+        date = folder.split("/")[0]
+        calibs.setdefault(date, read_calib(raw_dir / date))
+        image = read_image(Drive(raw_dir / folder).image_path(frame, cam))
+        frames.append(Frame(image, calibs[date].P_rect(cam)[:, :3]))
+    return frames

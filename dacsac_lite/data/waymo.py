@@ -1,5 +1,6 @@
 """Waymo Open Dataset v2 reader: the front camera of each segment's parquet components, with its boxes, poses
-and LiDAR depth, written to the prepared format (DESIGN §5) at the paper's 480x320 (§4.1).
+and LiDAR depth, written to the prepared format (DESIGN §5) at the paper's 480x320 (§4.1). A whole root holds
+`ROOT/training/<component>/` and `ROOT/validation/<component>/` (`prepare_waymo_root`).
 
 Needs pyarrow (`pip install "dacsac-lite[waymo]"`). Layout of v2 (one parquet file per segment and component):
 
@@ -40,7 +41,7 @@ from tqdm.auto import tqdm
 
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.boxes import crop_boxes
-from dacsac_lite.data.prepare import Frame, resize_frame, scale_intrinsics, splat_nearest, write_frame, write_splits
+from dacsac_lite.data.frame import Frame, resize_frame, scale_intrinsics, splat_nearest, write_frame, write_splits
 
 FRONT = 1  # CameraName.FRONT
 MOVABLE_TYPES = (1, 2, 4)  # BoxType: vehicle, pedestrian, cyclist
@@ -247,3 +248,14 @@ def prepare_waymo(
     train, val = write_splits(out_dir, segments, val_fraction, seed)
     return {"sequences": len(segments), "frames": n_frames, "frames_with_depth": n_depth, "train": len(train),
             "val": len(val)}  # fmt: skip
+
+
+def prepare_waymo_root(root: Path, out: Path, width: int, height: int, progress: bool = True) -> dict:
+    """A root holding the v2 `training/` and `validation/` folders -> `out/prepared` (training) and
+    `out/validation` (every segment in val.txt, for the depth evaluation)."""
+    root, out = Path(root), Path(out)
+    return {
+        "training": prepare_waymo(root / "training", out / "prepared", width=width, height=height, progress=progress),
+        "validation": prepare_waymo(root / "validation", out / "validation", width=width, height=height,
+                                    val_fraction=1.0, progress=progress),
+    }  # fmt: skip

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from dacsac_lite.geometry import pose_vec2mat
 from dacsac_lite.nets.dam import DAM, check_mode
 from dacsac_lite.nets.resnet import NetPreset, ResNetEncoder, check_input, get_preset, normalize_image, scaled_channels
+from dacsac_lite.valuecheck import check_finite, check_values
 
 DAM_POSITIONS = {
     "last": ("layer2.1", "layer3.1", "layer4.1"),
@@ -49,14 +50,13 @@ REFINE_MIN_CHANNELS = 4  # Gordon et al. 2019: each refinement tower has max(4, 
 
 
 def check_depth_input(name: str, depth: torch.Tensor, like: torch.Tensor) -> None:
-    """Depth must be [B,1,H,W] like the image, finite and >= 0 (0 = unknown, e.g. a forward-warp hole)."""
+    """Depth must be [B,1,H,W] like the image, finite and >= 0 (0 = unknown, e.g. a forward-warp hole; values: when `check_values()`)."""
     B, _, H, W = like.shape
     if not isinstance(depth, torch.Tensor) or tuple(depth.shape) != (B, 1, H, W):
         shape = list(depth.shape) if isinstance(depth, torch.Tensor) else type(depth).__name__
         raise ValueError(f"{name} must have shape [{B},1,{H},{W}], got {shape}")
-    if not torch.isfinite(depth).all():
-        raise ValueError(f"{name} contains NaN or inf")
-    if (depth < 0).any():
+    check_finite(name, depth)
+    if check_values() and (depth < 0).any():
         raise ValueError(f"{name} must be >= 0 (0 marks unknown depth)")
 
 

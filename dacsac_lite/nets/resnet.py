@@ -22,6 +22,8 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
+from dacsac_lite.valuecheck import check_finite
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 RESNET18_CHANNELS = (64, 64, 128, 256, 512)  # conv1, layer1, layer2, layer3, layer4
@@ -79,8 +81,7 @@ def check_input(name: str, x: torch.Tensor, channels: int) -> None:
         raise ValueError(f"{name} must have shape [B,{channels},H,W], got {list(x.shape)}")
     if min(x.shape[2:]) < 33:
         raise ValueError(f"{name} is {x.shape[2]}x{x.shape[3]}; the networks need H, W >= 33 (1/32 map >= 2 px)")
-    if not torch.isfinite(x).all():
-        raise ValueError(f"{name} contains NaN or inf")
+    check_finite(name, x)  # values: when check_values()
 
 
 def conv3x3(c_in: int, c_out: int, stride: int = 1) -> nn.Conv2d:

@@ -53,6 +53,7 @@ from dacsac_lite.train.phases import Phase, apply_phase, get_phase
 from dacsac_lite.train.runlog import RunLog
 from dacsac_lite.train.sampler import EpochBatchSampler
 from dacsac_lite.train.validation import evenly_spaced_batches, to_device, validate
+from dacsac_lite.valuecheck import internal
 
 EPOCH_STRIDE = 1000  # data epoch of (phase p, epoch e) = p * EPOCH_STRIDE + e: new draws in every phase
 MAX_BAD_STEPS = 5  # skipped (non-finite) steps in a row that stop a run
@@ -314,7 +315,7 @@ class Trainer:
         buffers = {name: b.clone() for name, b in self.model.named_buffers()}
         reason = None
         try:
-            with self._autocast():
+            with self._autocast(), internal():  # no value checks (host syncs) inside: `all_finite` below sees a NaN
                 total, terms = net(batch, phase)
         except ValueError as err:  # an input check met NaN / inf: parameters a diverging step broke
             if not is_non_finite_error(err):

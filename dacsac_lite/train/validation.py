@@ -40,7 +40,7 @@ from dacsac_lite.eval.depth import DepthProtocol, evaluate_depth, median_scale, 
 from dacsac_lite.eval.motionseg import MIN_MOTION, MotionErrors, box_union, moving_object_ious
 from dacsac_lite.losses import photometric_error
 from dacsac_lite.objective import LossOptions, objective
-from dacsac_lite.pipeline import CSAC_SEED, DacsacModel, PipelineOutput, evaluating, oracle_overrides, segment  # noqa: F401
+from dacsac_lite.pipeline import DacsacModel, PipelineOutput, evaluating, oracle_overrides, segment
 
 SYNTHETIC_PROTOCOL = DepthProtocol("synthetic", no_crop)
 

@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Train the reference checkpoint in one call (a GPU machine when one is lent; the CPU works too, for a day):
+# writes the streets once, trains configs/reference.yaml (resuming OUT/last.pt when it exists), evaluates on
+# streets of another seed and exports the fp16 weights.
+#   bash scripts/train_reference.sh [OUT] [KEY=VALUE ...]      # e.g. OUT=runs/reference, extra config overrides
+#   MAX_STEPS=3000 bash scripts/train_reference.sh              # stop (with a checkpoint) after 3000 steps in all
+# Outputs: OUT/{config.yaml,log.jsonl,last.pt,phase*.pt}, OUT/metrics.json, OUT/synthetic_lite.pt (weights, fp16).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[ -x .venv/bin/python ] || bash scripts/setup.sh
+OUT="${1:-runs/reference}"
+shift || true
+DATA="${DATA:-out/reference_data}"
+SETS=(--set "data.root=$DATA")
+for kv in "$@"; do SETS+=(--set "$kv"); done
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+start=$(date +%s)
+.venv/bin/python - "$DATA" <<'PY'
+import sys
+from pathlib import Path
+from dacsac_lite.data import format as fmt
+from dacsac_lite.data.synthetic import write_dataset
+root = Path(sys.argv[1])
+if not (root / "val.txt").is_file():  # 48 training streets of seed 1 (the demo's), 8 validation streets of seed 7
+    fmt.write_split(root, "train", write_dataset(root, 48, 30, 64, 208, seed=1, progress=False))
+    fmt.write_split(root, "val", write_dataset(root, 8, 30, 64, 208, seed=7, progress=False))
+print(f"data: {root}")
+PY
+RESUME=()
+[ -f "$OUT/last.pt" ] && RESUME=(--resume "$OUT/last.pt")
+STOP=()
+[ -n "${MAX_STEPS:-}" ] && STOP=(--max-steps "$MAX_STEPS")
+.venv/bin/dacsac-lite train --config configs/reference.yaml --out "$OUT" "${SETS[@]}" "${RESUME[@]}" "${STOP[@]}" --no-progress
+.venv/bin/python - "$OUT" <<'PY'
+import json, sys
+from pathlib import Path
+from dacsac_lite.train.config import load_config
+from dacsac_lite.train.trainer import build_dataset, load_trained_model
+from dacsac_lite.train.validation import evenly_spaced_batches, validate
+out = Path(sys.argv[1])
+model, cfg = load_trained_model(out / "last.pt")
+run = load_config(out / "config.yaml")
+batches = evenly_spaced_batches(build_dataset(run, run.data.val_split, train=False), 0, run.train.batch_size)
+metrics = validate(model, batches, residual_enabled=True, options=run.loss)
+(out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+print(json.dumps({k: round(v, 4) for k, v in metrics.items()}, indent=1))
+PY
+.venv/bin/dacsac-lite export "$OUT/last.pt" "$OUT/synthetic_lite.pt" --half --overwrite
+ls -l "$OUT/synthetic_lite.pt"
+echo "train_reference: $(( $(date +%s) - start )) s"
