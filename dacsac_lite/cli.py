@@ -24,7 +24,7 @@ COMMANDS = [
     "dacsac_lite.demo",  # demo
     "dacsac_lite.train.cli",  # train
     "dacsac_lite.eval.cli",  # eval
-    "dacsac_lite.classroom",  # classroom
+    "dacsac_lite.classroom_cli",  # classroom
     "dacsac_lite.book",  # book
     "dacsac_lite.infer",  # infer
 ]

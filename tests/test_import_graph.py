@@ -12,7 +12,7 @@ spec.loader.exec_module(import_graph)
 
 PACKAGE_DIR = SCRIPT.parents[1] / "dacsac_lite"
 # `classroom grade` registers its CLI from classroom.py, whose helpers grading.py uses (deferred imports, issue 21)
-KNOWN_CYCLES = [["dacsac_lite.classroom", "dacsac_lite.grading"]]
+KNOWN_CYCLES: list[list[str]] = []
 
 
 @pytest.fixture(scope="module")
