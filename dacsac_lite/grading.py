@@ -157,7 +157,7 @@ def guarded(paths: list[str], trusted: list[Path]) -> Iterator[list[str]]:
             fn.__globals__.pop(key, None)
 
 
-def _check_calls(source: str) -> list[ast.Call]:
+def check_calls(source: str) -> list[ast.Call]:
     """Top-level calls `chNN.check_x(...)` or `check_x(...)` of a check cell."""
     calls = []
     for stmt in ast.parse(source).body:
@@ -213,7 +213,7 @@ def run_checks(ns: dict, check: str, hidden_path: str | None) -> dict:
 
     Prints the result after `MARKER` as JSON ({"passed": bool, "message": str}) and returns it.
     """
-    calls = _check_calls(check)
+    calls = check_calls(check)
     names = [_call_name(c) for c in calls]
     result = {"passed": False, "message": ""}
     try:

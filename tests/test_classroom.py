@@ -23,6 +23,7 @@ from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError
 
 from dacsac_lite import classroom
+from dacsac_lite.grading import check_calls
 from dacsac_lite.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -150,18 +151,6 @@ def test_expect_rejected():
 # ----------------------------------------------------------------------------------------------
 
 
-def _check_calls(tree: ast.Module) -> list[ast.Call]:
-    """Top-level calls `chNN.check_x(...)` or `check_x(...)` of a cell."""
-    calls = []
-    for stmt in tree.body:
-        if isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Call):
-            f = stmt.value.func
-            name = f.attr if isinstance(f, ast.Attribute) else f.id if isinstance(f, ast.Name) else ""
-            if name.startswith("check_"):
-                calls.append(stmt.value)
-    return calls
-
-
 def _check_name(call: ast.Call) -> str:
     """`chNN.check_x` of a check call (the module taken from the attribute, or from the import for a bare name)."""
     f = call.func
@@ -183,7 +172,7 @@ def test_every_exercise_calls_its_chapters_check(path):
     assert exercises, f"{path.name} has no exercise cell (### BEGIN SOLUTION ... ### END SOLUTION)"
     chapter = f"ch{path.name[:2]}"
     for i in exercises:
-        calls = _check_calls(ast.parse(nb.cells[i].source))
+        calls = check_calls(nb.cells[i].source)
         assert calls, f"{path.name}, cell {i}: an exercise cell must end with a call to {chapter}.check_*"
         for call in calls:
             name = _check_name(call)
@@ -216,7 +205,7 @@ def test_every_check_is_used_by_an_exercise(module_path):
     notebooks = [p for p in NOTEBOOKS if p.name.startswith(chapter[2:] + "_")]
     assert len(notebooks) == 1, f"{chapter} needs exactly one chapter notebook {chapter[2:]}_*.ipynb, found {notebooks}"
     nb = nbformat.read(notebooks[0], as_version=4)
-    used = {_check_name(c).split(".")[-1] for i in _exercises(nb) for c in _check_calls(ast.parse(nb.cells[i].source))}
+    used = {_check_name(c).split(".")[-1] for i in _exercises(nb) for c in check_calls(nb.cells[i].source)}
     assert checks <= used, f"checks never called by an exercise of {notebooks[0].name}: {sorted(checks - used)}"
 
 
@@ -235,7 +224,7 @@ def rejected_variant(source: str) -> str:
     defined = {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
     defined |= {t.id for n in ast.walk(tree) if isinstance(n, ast.Assign) for t in n.targets if isinstance(t, ast.Name)}
     lines = source.splitlines()
-    calls = _check_calls(tree)
+    calls = check_calls(source)
     if not calls:
         raise ValueError("the exercise cell calls no check")
     for call in reversed(calls):
