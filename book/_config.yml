@@ -19,6 +19,9 @@ sphinx:
   config:
     html_show_copyright: false
     nb_merge_streams: true
+    # text/markdown outputs (display(Markdown(...))) parsed as MyST, so their tables and maths render
+    # (the default, commonmark, has no tables: chapter 07's Table 1 showed as pipe text)
+    nb_render_markdown_format: myst
     # chapters use their own headings ("00 — Welcome ..."); the exercises are numbered per page
     numfig: false
 

@@ -17,6 +17,11 @@ model:
   shared_encoder: true
   inverse_consistent_ego: true   # T_21 = inverse of T_12, both from the two ego calls (a departure: pipeline.inverse_consistent_poses)
   imagenet_weights: null   # path to a torchvision resnet18 state dict (the paper starts from ImageNet)
+loss:
+  # A departure (issue 17): Monodepth2's auto-mask drops from L_p the pixels the unwarped source already fits
+  # (static frames, cars moving with the camera). Without it, on frames where the car creeps in traffic, L_p
+  # explains the co-moving cars as static scenery and L_s / L_g flatten the depth. Paper: --set loss.auto_mask=false
+  auto_mask: true
 train:
   phases: [1, 2, 3]
   epochs: [10, 10, 10]

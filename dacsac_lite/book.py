@@ -7,7 +7,13 @@
    by `raise NotImplementedError`, as `dacsac-lite classroom student` writes it); the executed solution
    cell follows in a folded `solution` block. The result goes to `book/chapters/` (generated, not
    committed), which `book/_toc.yml` includes by a glob.
-3. `jupyter-book build book/` renders the pages (no execution at that step, no network).
+3. Tables printed as text (`eval.cli.format_table`: a header, a rule of dashes, right-aligned columns) become
+   HTML tables (`text_tables`), which wrap to the page instead of running off it.
+4. `jupyter-book build book/` renders the pages (no execution at that step, no network).
+
+Every PNG figure of the build carries, in a `dacsac-fonts` text chunk, the smallest font it draws (points) and
+its dpi (`record_figure_fonts`, installed in the chapters' kernels), so the book test can check the size at
+which a figure's text appears on the page (`figure_fonts`).
 
 `--fast` executes with DACSAC_FAST=1 (the small sizes CI uses), as the book test does.
 """
@@ -17,11 +23,15 @@ from __future__ import annotations
 import argparse
 import ast
 import copy
+import html
+import json
 import os
 import re
+import struct
 import subprocess
 import sys
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,6 +47,8 @@ NOTEBOOK_DIR = ROOT / "notebooks"
 CHAPTER_GLOB = "[0-9][0-9]_*.ipynb"
 INLINE_BACKEND = "module://matplotlib_inline.backend_inline"  # figures as PNG outputs, whatever MPLBACKEND says
 RETINA = "--InlineBackend.figure_formats=retina"  # PNGs at twice the resolution: small labels stay legible
+FONT_HOOK = "--IPKernelApp.exec_lines=import dacsac_lite.book as _book; _book.record_figure_fonts()"
+FONT_CHUNK = "dacsac-fonts"  # PNG tEXt key: {"min_pt": smallest font drawn, "text": its text, "dpi": the PNG's dpi}
 _HEADING = re.compile(r"^#{1,6}[ \t]+Exercises[ \t]*$", re.M)
 _ITEM = re.compile(r"^(?:\*\*(\d+)\.\*\*|(\d+)\.)[ \t]+", re.M)  # "1. text" or "**1.** text" at a line start
 
@@ -71,12 +83,163 @@ def execute_chapter(path: Path, fast: bool, timeout: int) -> nbformat.NotebookNo
     if fast:
         env["DACSAC_FAST"] = "1"
     client = NotebookClient(nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}},
-                            extra_arguments=[RETINA])
+                            extra_arguments=[RETINA, FONT_HOOK])
     try:
         client.execute(env=env)
     except CellExecutionError as err:
         failed = next((i for i, c in enumerate(nb.cells) if any(o.get("output_type") == "error" for o in c.get("outputs", []))), "?")
         raise RuntimeError(f"{path.name}: cell {failed} raised {err.ename}: {err.evalue}") from err
+    return nb
+
+
+def _png_with_text(png: bytes, key: str, value: str) -> bytes:
+    """`png` with a tEXt chunk `key`=`value` inserted before its IEND chunk (the last 12 bytes)."""
+    data = key.encode("latin-1") + b"\0" + value.encode("latin-1", "replace")
+    chunk = struct.pack(">I", len(data)) + b"tEXt" + data + struct.pack(">I", zlib.crc32(b"tEXt" + data))
+    return png[:-12] + chunk + png[-12:]
+
+
+def figure_fonts(png: bytes) -> dict | None:
+    """The `dacsac-fonts` record of a PNG written under `record_figure_fonts` (None for any other PNG)."""
+    pos = 8
+    while pos + 8 <= len(png):
+        length, kind = struct.unpack(">I4s", png[pos : pos + 8])
+        if kind == b"tEXt":
+            key, _, value = png[pos + 8 : pos + 8 + length].partition(b"\0")
+            if key.decode("latin-1") == FONT_CHUNK:
+                return json.loads(value.decode("latin-1"))
+        pos += 12 + length
+    return None
+
+
+def record_figure_fonts() -> None:
+    """Make every PNG that matplotlib's Agg canvas prints carry the smallest font it drew (`FONT_CHUNK`).
+
+    Runs in the kernel of each chapter of the book build: Agg's `draw_text` notes the size of every text it
+    draws (titles, labels, tick labels, legends, colour bars) while a figure is printed, and the PNG gets the
+    minimum and its dpi, so the font as the page shows it can be computed from the displayed width alone.
+    """
+    import io
+
+    from matplotlib.backend_bases import FigureCanvasBase
+    from matplotlib.backends.backend_agg import RendererAgg
+
+    if getattr(FigureCanvasBase.print_figure, "_records_fonts", False):
+        return
+    drawn: list[tuple[float, str]] = []
+    draw_text, print_figure = RendererAgg.draw_text, FigureCanvasBase.print_figure
+
+    def noting_draw_text(self, gc, x, y, s, prop, angle, ismath=False, mtext=None):
+        if str(s).strip():
+            drawn.append((float(prop.get_size_in_points()), str(s)))
+        return draw_text(self, gc, x, y, s, prop, angle, ismath=ismath, mtext=mtext)
+
+    def noting_print_figure(self, filename, *args, **kwargs):
+        fmt = kwargs.get("format") or (Path(filename).suffix[1:] if isinstance(filename, (str, Path)) else "png")
+        if str(fmt).lower() != "png":
+            return print_figure(self, filename, *args, **kwargs)
+        del drawn[:]
+        buffer = io.BytesIO()
+        result = print_figure(self, buffer, *args, **kwargs)
+        png = buffer.getvalue()
+        if drawn:
+            size, text = min(drawn)
+            dpi = kwargs.get("dpi")
+            dpi = float(dpi if isinstance(dpi, (int, float)) else getattr(self.figure, "_original_dpi", self.figure.dpi))
+            png = _png_with_text(png, FONT_CHUNK, json.dumps({"min_pt": size, "text": text[:60], "dpi": dpi}))
+        if hasattr(filename, "write"):
+            filename.write(png)
+        else:
+            Path(filename).write_bytes(png)
+        return result
+
+    noting_print_figure._records_fonts = True
+    RendererAgg.draw_text, FigureCanvasBase.print_figure = noting_draw_text, noting_print_figure
+
+
+_RULE = re.compile(r"^-{8,}$")
+
+
+def _columns(lines: list[str]) -> list[tuple[int, int]] | None:
+    """Column spans of a `format_table` block (header and rows): runs of text between gaps of 2+ spaces
+    that are blank on every line; None if it does not split into 2+ columns."""
+    width = max(len(l) for l in lines)
+    blank = [all(i >= len(l) or l[i] == " " for l in lines) for i in range(width)] + [True]
+    spans, start = [], None
+    for i in range(width + 1):
+        gap = blank[i] and (i == width or blank[i + 1] or (i > 0 and blank[i - 1]))
+        if not gap and start is None:
+            start = i
+        elif gap and start is not None:
+            spans.append((start, i))
+            start = None
+    return spans if len(spans) >= 2 else None
+
+
+def _html_table(lines: list[str]) -> str | None:
+    """A `format_table` block (header, rule, rows) as an HTML table, or None if it is not one."""
+    rows = [lines[0]] + lines[2:]
+    spans = _columns(rows)
+    if spans is None:
+        return None
+    cells = [[html.escape(r[a:b].strip()) for a, b in spans] for r in rows]
+    head = "".join(f"<th>{c}</th>" for c in cells[0])
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in cells[1:])
+    return f'<table class="dacsac-text-table"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
+
+
+def _split_tables(text: str) -> list[tuple[str, ...]]:
+    """`text` cut into ("text", text) and ("table", HTML, its text) pieces around its `format_table` blocks."""
+    lines = text.split("\n")
+    pieces: list[tuple[str, ...]] = []
+    pending: list[str] = []
+    i = 0
+    while i < len(lines):
+        if i + 1 < len(lines) and _RULE.match(lines[i + 1]) and len(lines[i + 1]) == len(lines[i].rstrip()) > 0:
+            end = i + 2
+            while end < len(lines) and len(lines[end]) == len(lines[i + 1]) and not _RULE.match(lines[end]):
+                end += 1
+            table = _html_table(lines[i:end])
+            if table is not None:
+                if pending:
+                    pieces.append(("text", "\n".join(pending) + "\n"))
+                    pending = []
+                pieces.append(("table", table, "\n".join(lines[i:end]) + "\n"))
+                i = end
+                continue
+        pending.append(lines[i])
+        i += 1
+    rest = "\n".join(pending)
+    if rest.strip():
+        pieces.append(("text", rest))
+    return pieces
+
+
+def text_tables(nb: nbformat.NotebookNode) -> nbformat.NotebookNode:
+    """Every `format_table` block inside a stream output as an HTML table, in place.
+
+    A block is a line followed by a rule of dashes of the same length and the rows after it of that length
+    (`format_table` pads every line to the rule). The HTML output keeps the table's text as its text/plain.
+    In a cell with a table every printed text becomes a text/plain display output, so that the book's
+    merging of a cell's streams (`nb_merge_streams`) cannot move text from after a table to before it.
+    """
+    import nbformat
+
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        split = [_split_tables(o["text"]) if o.get("output_type") == "stream" else None for o in cell.get("outputs", [])]
+        if not any(pieces and any(p[0] == "table" for p in pieces) for pieces in split):
+            continue
+        outputs = []
+        for out, pieces in zip(cell.outputs, split):
+            if pieces is None:
+                outputs.append(out)
+                continue
+            for piece in pieces:
+                data = {"text/plain": piece[1]} if piece[0] == "text" else {"text/html": piece[1], "text/plain": piece[2]}
+                outputs.append(nbformat.v4.new_output("display_data", data=data))
+        cell.outputs = outputs
     return nb
 
 
@@ -186,7 +349,7 @@ def prepare_chapters(book_dir: Path, notebook_dir: Path, fast: bool, timeout: in
         start = time.perf_counter()
         nb = execute_chapter(path, fast, timeout)
         seconds = time.perf_counter() - start
-        book_nb = exercise_blocks(nb, f"ch{path.name[:2]}")
+        book_nb = exercise_blocks(text_tables(nb), f"ch{path.name[:2]}")
         nbformat.write(book_nb, out_dir / path.name)
         count = sum(is_exercise(c) for c in nb.cells)
         print(f"{path.name}: executed in {seconds:.1f} s, {count} exercises", flush=True)

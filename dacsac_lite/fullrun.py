@@ -43,7 +43,6 @@ import torch.nn.functional as F
 from dacsac_lite.csac import motion_segmentation
 from dacsac_lite.data import cityscapes, kitti, waymo
 from dacsac_lite.data import format as fmt
-from dacsac_lite.data.cityscapes import read_cityscapes_depth  # noqa: F401  (its old home, until chapter 10 moves)
 from dacsac_lite.data.frame import Frame, resize_frame
 from dacsac_lite.data.kitti import KittiRoot
 from dacsac_lite.eval import depth as depth_eval

@@ -175,14 +175,15 @@ def inverse_consistent_poses(vectors: Mapping[Pair, torch.Tensor]) -> dict[Pair,
     """One motion per frame pair from both ego calls: `T_ab = vec2mat((v_ab - v_ba) / 2)`, `T_ba = T_ab^-1`.
 
     vectors: {(a, b): [B,6] pose vector of `ego(I_a, D_a, I_b, D_b)`}, holding both orders of each pair
-    -> {(a, b): [B,4,4]}. A departure from the paper (whose footnote runs the two calls independently):
+    -> {(a, b): [B,4,4]}, `a < b` in the formula (frame indices: the earlier frame first), so a pair's motion
+    does not depend on the order the pairs are listed in. A departure from the paper (whose footnote runs the two calls independently):
     on the synthetic world the independent calls settle, early in phase 1, on the same forward motion for
     both orders -- half the warps then go the wrong way and the residual branch later tries to absorb it.
     With the antisymmetric combination the part of the output that ignores the frame order moves
     nothing, so the network can only learn a motion and its inverse.
     """
     poses = {}
-    for a, b in vectors:
+    for a, b in map(sorted, vectors):  # the earlier frame's order carries vec2mat, whatever order the pairs came in
         if (a, b) not in poses:
             T = pose_vec2mat(0.5 * (vectors[(a, b)] - vectors[(b, a)]))
             poses[(a, b)], poses[(b, a)] = T, invert_pose(T)
@@ -356,10 +357,11 @@ class DacsacModel(nn.Module):
         return inverse_consistent_poses(vectors)
 
     def ego_motion(self, I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor) -> torch.Tensor:
-        """The model's camera motion T_a_to_b [B,4,4] (§3.2) from images [B,3,H,W] and depths [B,1,H,W].
+        """The model's camera motion T_a_to_b [B,4,4] (§3.2) from images [B,3,H,W] and depths [B,1,H,W], a earlier than b.
 
         Both decoder calls, `ego(a, b)` and `ego(b, a)`, combined as the forward pass combines them
-        (`inverse_consistent_poses`, or the first call alone when `inverse_consistent_ego` is off).
+        (`inverse_consistent_poses`: `vec2mat((v_ab - v_ba) / 2)`, whose inverse is the motion b -> a; or the
+        first call alone when `inverse_consistent_ego` is off).
         """
         vectors = self.motion_net.ego_vector(torch.cat([I_a, I_b]), torch.cat([D_a, D_b]), torch.cat([I_b, I_a]),
                                              torch.cat([D_b, D_a]))

@@ -173,7 +173,7 @@ def draw_boxes(ax, boxes, color: str = "lime", labels: list[str] | None = None, 
         corner, size = (x1 - 0.5, y1 - 0.5), (x2 - x1, y2 - y1)
         ax.add_patch(mpatches.Rectangle(corner, *size, fill=False, edgecolor=color, linewidth=linewidth))
         if labels is not None:
-            ax.text(x1 - 0.5, y1 - 1.5, labels[i], color=color, fontsize=8, va="bottom")
+            ax.text(x1 - 0.5, y1 - 1.5, labels[i], color=color, fontsize=9, va="bottom")
 
 
 def show_image(ax, rgb, title: str | None = None) -> None:
@@ -200,8 +200,8 @@ def add_colorbar(ax, cmap, vmin: float, vmax: float, label: str | None = None, t
     if ticklabels is not None:
         bar.set_ticklabels(ticklabels)
     if label:
-        bar.set_label(label, fontsize=8)
-    bar.ax.tick_params(labelsize=7)
+        bar.set_label(label, fontsize=9)
+    bar.ax.tick_params(labelsize=8)
     return bar
 
 
@@ -277,10 +277,10 @@ def draw_motion_key(ax, plane: str = "xz", max_norm: float | None = None, unit: 
     key = ax.inset_axes([1.0 + 0.05 * ratio, 0.5 - height / 2, height * ratio, height])
     key.imshow(color_wheel(64, "motion"), interpolation="bilinear")
     key.set_axis_off()
-    key.text(66, 32, "+" + plane[0], fontsize=7, ha="left", va="center")
-    key.text(32, 66, "+" + plane[1], fontsize=7, ha="center", va="top")
+    key.text(66, 32, "+" + plane[0], fontsize=8, ha="left", va="center")
+    key.text(32, 66, "+" + plane[1], fontsize=8, ha="center", va="top")
     if max_norm is not None:
-        key.text(32, -3, f"max {max_norm:.2g} {unit}", fontsize=7, ha="center", va="bottom")
+        key.text(32, -3, f"max {max_norm:.2g} {unit}", fontsize=8, ha="center", va="bottom")
 
 
 def show_motion(

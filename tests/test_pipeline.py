@@ -326,18 +326,22 @@ def test_evaluating_sets_eval_and_gives_each_module_its_own_mode_back():
 
 
 def test_ego_motion_is_the_forward_pass_camera_motion():
-    """`ego_motion(I_a, D_a, I_b, D_b)` = the forward's T_a_to_b, for both ego settings."""
+    """`ego_motion(I_a, D_a, I_b, D_b)` (a earlier) = the forward's T_a_to_b, whatever order the pairs come in."""
     torch.manual_seed(0)
     batch = _random_batch(B=2)
+    I = batch["images"]
     for consistent in (True, False):
         model = DacsacModel(preset="lite", inverse_consistent_ego=consistent).eval()
         with torch.no_grad():
             out = model(batch, residual_enabled=False)
-            p = out.pair(1, 0)  # I1 = frame 1, I2 = frame 0: T_1_to_2 maps frame 1 to frame 0
-            I, D = batch["images"], out.depths
-            T_10 = model.ego_motion(I[:, 1], D[:, 1], I[:, 0], D[:, 0])
+            D = out.depths
             T_01 = model.ego_motion(I[:, 0], D[:, 0], I[:, 1], D[:, 1])
-        assert torch.allclose(T_10, p.T_1_to_2, atol=1e-6) and torch.allclose(T_01, p.T_2_to_1, atol=1e-6)
+            T_10 = model.ego_motion(I[:, 1], D[:, 1], I[:, 0], D[:, 0])
+            back = invert_pose(T_01) if consistent else T_10
+            ahead = model(batch, residual_enabled=False, pairs=[(0, 1)]).pair(0, 1)  # I1 = frame 0, I2 = frame 1
+            behind = model(batch, residual_enabled=False, pairs=[(1, 0)]).pair(1, 0)  # I1 = frame 1, I2 = frame 0
+        for forward, backward in ((ahead.T_1_to_2, ahead.T_2_to_1), (behind.T_2_to_1, behind.T_1_to_2)):
+            assert torch.allclose(forward, T_01, atol=1e-6) and torch.allclose(backward, back, atol=1e-6)
         assert torch.allclose(T_10 @ T_01, torch.eye(4).expand(2, 4, 4), atol=1e-5) == consistent
 
 

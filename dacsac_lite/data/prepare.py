@@ -17,14 +17,6 @@ from pathlib import Path
 
 from dacsac_lite.cli import fraction, positive_int
 from dacsac_lite.data import cityscapes, kitti, waymo
-from dacsac_lite.data.frame import (  # noqa: F401  (their old home: re-exported until the chapters import data.frame)
-    Frame,
-    crop_frame,
-    read_instance_png,
-    resize_frame,
-    splat_nearest,
-    with_mask_boxes,
-)
 from dacsac_lite.outputs import staged_folder
 
 PAPER_SIZE = {"kitti": (832, 256), "cityscapes": (832, 256), "waymo": (480, 320)}  # (width, height), §4.1

@@ -39,13 +39,6 @@ from dacsac_lite.data.sceneflow_maps import (
     read_frame,
     read_obj_map,
 )
-from dacsac_lite.data.sceneflow_maps import (  # noqa: F401  (their old home: re-exported until the chapters import them there)
-    read_disparity_png,
-    read_flow_png,
-    write_disparity_png,
-    write_flow_png,
-    write_frame,
-)
 
 ABS_THRESH = 3.0
 REL_THRESH = 0.05

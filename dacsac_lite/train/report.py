@@ -88,7 +88,7 @@ def plot_report(pred: SnippetPrediction, title: str = "", path: str | Path | Non
     viz.add_colorbar(ax[3, 0], viz.overlay_colormap(), 0.0, 1.0, "inlier score")
     viz.show_image(ax[3, 1], viz.overlay_mask(pred.target_image, pred.gt_moving[0].float()), "moving cars (ground truth)")
     ax[3, 1].legend(handles=[Patch(color=viz.overlay_colormap()(1.0), label="moving")], loc="upper left",
-                    bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
+                    bbox_to_anchor=(1.0, 1.0), fontsize=9, frameon=False)
     if title:
         fig.suptitle(title, fontsize=12)
     fig.tight_layout()
