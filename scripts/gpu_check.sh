@@ -80,4 +80,25 @@ EOF
 echo "== 4. training speed (cuda; CPU preset and paper preset, fp32 and bf16) =="
 "$PY" benchmarks/bench_train.py --device cuda | tee "$OUT/train_cuda.txt"
 cp benchmarks/results/train.json "$OUT/train_cuda.json"
+echo "== 5. the KITTI config's first steps at 832x256 batch 4 on generated KITTI-format data, bf16 off and on =="
+STEPS="${GPU_CHECK_STEPS:-200}"
+"$PY" -c "
+import sys
+from pathlib import Path
+from dacsac_lite.data import fixtures
+root = Path(sys.argv[1])
+if not root.is_dir():  # two drives of 60 frames at the KITTI raw size, no scene flow / odometry
+    fixtures.write_kitti(root, frames=60, height=375, width=1242, sceneflow_pairs=0, odometry_frames=0)
+" "$OUT/kitti_fixture"
+[ -f "$OUT/kitti_prepared/train.txt" ] || .venv/bin/dacsac-lite prepare kitti --raw "$OUT/kitti_fixture/raw" \
+    --out "$OUT/kitti_prepared" --width 832 --height 256 --no-progress --overwrite
+for BF16 in false true; do
+    RUN="$OUT/kitti_bf16_$BF16"
+    rm -rf "$RUN"
+    .venv/bin/dacsac-lite train --config configs/kitti.yaml --out "$RUN" --max-steps "$STEPS" --no-progress \
+        --set "data.root=$OUT/kitti_prepared" --set train.device=cuda --set "train.bf16=$BF16" \
+        --set train.val_every=0 --set train.checkpoint_every=0
+    "$PY" scripts/gpu_check_log.py "$RUN" | tee "$RUN/summary.json"
+done
+echo "(peak GPU memory of the training step: benchmarks/bench_train.py in section 4)"
 echo "results in $OUT"
