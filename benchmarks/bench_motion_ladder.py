@@ -65,6 +65,9 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
                                                                 300: 0.45 0.94 0.34   400: 0.68 0.95 0.30
       (rung 0 as in the table, floor 0.3, same steps)           100: 0.72 0.75 0.39   200: 0.52 0.88 0.32
                                                                 300: 0.47 0.92 0.31   400: 0.50 0.95 0.30
+    rung 0 for 3000 steps (floor 0.3; n0_sup_3000)             500: 0.54 0.94 0.27  1000: 0.37 0.96 0.39
+                                                               1500: 0.31 0.98 0.51  2000: 0.34 0.98 0.50
+                                                               2500: 0.30 0.98 0.56  3000: 0.32 0.99 0.54
 
 Where the moving IoU is lost (`--diagnose CKPT`, validation pairs (t+1, t), 67 moving cars):
 
@@ -81,8 +84,9 @@ form a ring where the blob crosses the refined magnitude). Eq. 5 cannot flatten 
 gradient only near the refined magnitude (23 % of the fg pixels, 10 % of the bg ones), a quarter of the
 fg set it raises is road under the car, a larger lambda_mr blows the field up (EPE ratio 0.94) and a larger
 lambda_ms blurs it further. Wider refinement blocks do not sharpen the supervised field either, so the
-fine decoder's width is not what limits it. Rung 1's IoU stays at 0.21-0.24 (must-show 0.6; CSAC on the
-true field 0.80, box alone 0.62): not reached.
+fine decoder's width is not what limits it; training time does: the supervised field's IoU climbs from
+0.27 (500 steps) to 0.54-0.56 (2500-3000 steps). Rung 1's IoU stays at 0.21-0.24 over its 1200 steps
+(must-show 0.6; CSAC on the true field 0.80, box alone 0.62): not reached.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 

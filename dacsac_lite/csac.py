@@ -69,7 +69,11 @@ DEFAULT_CHUNK_SIZE = 2**17  # score entries ([blocks, hypotheses, BLOCK]) comput
 
 
 def inlier_score(x: torch.Tensor, alpha: float = 30.0, beta: float = 0.2) -> torch.Tensor:
-    """Eq. 4, soft inlier count: `1 - sigmoid(alpha * (x - beta))` -> same shape as x."""
+    """Eq. 4, soft inlier count: `1 - sigmoid(alpha * (x - beta))` -> same shape as x.
+
+    >>> inlier_score(torch.tensor([0.0, 0.2, 1.0]))  # beta = 0.2 is the half-way point
+    tensor([9.9753e-01, 5.0000e-01, 3.7751e-11])
+    """
     return scaled_inlier_score(alpha * x, alpha, beta)
 
 
@@ -93,6 +97,14 @@ def relative_l1(
     `relative_floor` > 0 (a departure, `loss.csac_relative_floor`): each axis is divided by at least
     `relative_floor * |v_h|` (the vector's norm), so an axis on which the hypothesis hardly moves does not turn
     millimetres of disagreement into outliers; 0 is the paper's Eq. 3.
+
+    >>> v_h = torch.tensor([1.0, 0.0, 2.0])
+    >>> relative_l1(v_h, torch.tensor([1.1, 0.0, 2.0]))  # 10 % off on x
+    tensor(0.1000)
+    >>> relative_l1(v_h, torch.tensor([1.0, 0.01, 2.0]))  # 1 cm on an axis the hypothesis does not move on
+    tensor(10.0000)
+    >>> relative_l1(v_h, torch.tensor([1.0, 0.01, 2.0]), relative_floor=0.3)  # that axis divided by 0.3 |v_h|
+    tensor(0.0149)
     """
     denominator = v_h.abs()
     if relative_floor > 0:

@@ -81,7 +81,15 @@ def euler2mat(angles: torch.Tensor) -> torch.Tensor:
 
 
 def pose_vec2mat(vec: torch.Tensor) -> torch.Tensor:
-    """Pose 6-vector `[tx, ty, tz, rx, ry, rz]` [B,6] -> homogeneous transform [B,4,4] (DESIGN §2)."""
+    """Pose 6-vector `[tx, ty, tz, rx, ry, rz]` [B,6] -> homogeneous transform [B,4,4] (DESIGN §2).
+
+    >>> T = pose_vec2mat(torch.tensor([[1.0, 2.0, 3.0, 0.0, 0.0, 0.0]]))  # a translation, no rotation
+    >>> T[0]
+    tensor([[1., 0., 0., 1.],
+            [0., 1., 0., 2.],
+            [0., 0., 1., 3.],
+            [0., 0., 0., 1.]])
+    """
     _check_shape("vec", vec, (None, 6))
     check_finite("vec", vec)
     T = torch.zeros(vec.shape[0], 4, 4, dtype=vec.dtype, device=vec.device)
@@ -92,7 +100,12 @@ def pose_vec2mat(vec: torch.Tensor) -> torch.Tensor:
 
 
 def invert_pose(T: torch.Tensor) -> torch.Tensor:
-    """Exact SE(3) inverse `[R^T, -R^T t]` of [B,4,4] transforms."""
+    """Exact SE(3) inverse `[R^T, -R^T t]` of [B,4,4] transforms.
+
+    >>> T = pose_vec2mat(torch.tensor([[0.5, 0.0, 1.0, 0.0, 0.3, 0.0]]))  # a step forward while turning
+    >>> torch.allclose(invert_pose(T) @ T, torch.eye(4), atol=1e-6)
+    True
+    """
     _check_shape("T", T, (None, 4, 4))
     R_t = T[:, :3, :3].transpose(1, 2)
     out = torch.zeros_like(T)
@@ -115,14 +128,26 @@ def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
 
 
 def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Pixels to camera points, `X = D(p) K^-1 [u, v, 1]^T`: depth [B,1,H,W], K [B,3,3] -> [B,3,H,W]."""
+    """Pixels to camera points, `X = D(p) K^-1 [u, v, 1]^T`: depth [B,1,H,W], K [B,3,3] -> [B,3,H,W].
+
+    >>> K = torch.tensor([[[100.0, 0.0, 1.0], [0.0, 100.0, 1.0], [0.0, 0.0, 1.0]]])  # centre at pixel (1, 1)
+    >>> X = backproject(torch.full((1, 1, 3, 3), 10.0), K)
+    >>> X[0, :, 1, 2]  # pixel u = 2, v = 1 at depth 10: one pixel right of the centre, 10 / 100 m
+    tensor([ 0.1000,  0.0000, 10.0000])
+    """
     _check_depth("depth", depth)
     check_intrinsics(K, depth.shape[0])
     return depth_to_3d(depth, K.to(depth.dtype), normalize_points=False)
 
 
 def project(points: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Camera points [B,3,H,W] -> (pixels [B,2,H,W] as (u, v), z [B,1,H,W]); z is clamped to 1e-3 for the division."""
+    """Camera points [B,3,H,W] -> (pixels [B,2,H,W] as (u, v), z [B,1,H,W]); z is clamped to 1e-3 for the division.
+
+    >>> K = torch.tensor([[[100.0, 0.0, 1.0], [0.0, 100.0, 1.0], [0.0, 0.0, 1.0]]])
+    >>> pixels, z = project(backproject(torch.full((1, 1, 3, 3), 10.0), K), K)
+    >>> pixels[0, :, 1, 2], z[0, 0, 1, 2]  # back to (u, v) = (2, 1), depth 10
+    (tensor([2., 1.]), tensor(10.))
+    """
     _check_shape("points", points, (None, 3, None, None))
     check_intrinsics(K, points.shape[0])
     B, _, H, W = points.shape
@@ -175,6 +200,16 @@ def inverse_warp(
 
     src_image [B,C,H,W], tgt_depth [B,1,H,W], T_tgt_to_src [B,4,4], K [B,3,3],
     residual [B,3,H,W] (object translation per target pixel, optional), src_depth [B,1,H,W] (optional).
+
+    >>> K = torch.tensor([[[10.0, 0.0, 2.0], [0.0, 10.0, 2.0], [0.0, 0.0, 1.0]]])
+    >>> image = torch.arange(25.0).view(1, 1, 5, 5)
+    >>> out = inverse_warp(image, torch.ones(1, 1, 5, 5), torch.eye(4)[None], K)  # no motion: the image itself
+    >>> torch.allclose(out.image, image) and bool(out.valid.all())
+    True
+    >>> step = torch.zeros(1, 3, 5, 5)
+    >>> step[:, 0] = 0.1  # every point 0.1 to the right at depth 1: one pixel (f = 10)
+    >>> inverse_warp(image, torch.ones(1, 1, 5, 5), torch.eye(4)[None], K, residual=step).image[0, 0, 0]
+    tensor([1., 2., 3., 4., 0.])
     """
     _check_shape("src_image", src_image, (None, None, None, None))
     check_finite("src_image", src_image)

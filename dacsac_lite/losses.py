@@ -104,6 +104,13 @@ def photometric_error(
     (1/3 each), with reflection padding like theirs; C1 = 0.01^2, C2 = 0.03^2.
     Paper gammas (0.3, 1.5) by default; `SC_SFM_GAMMAS` = (0.15, 0.425) gives SC-SfMLearner's
     `0.15 L1 + 0.85 (1 - SSIM) / 2`. `window`: SSIM's (odd) window size; `gammas[1] = 0` skips SSIM.
+
+    >>> image = torch.rand(1, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    >>> float(photometric_error(image, image).abs().max())  # a perfect warp costs nothing
+    0.0
+    >>> brighter = (image + 0.1).clamp(max=1.0)
+    >>> photometric_error(image, brighter, gammas=(1.0, 0.0)).mean().item() < 0.1  # L1 alone: at most 0.1
+    True
     """
     _check("target", target, 3)
     _check("warped", warped, 3, like=target)
@@ -120,6 +127,9 @@ def geometric_inconsistency(computed_depth: torch.Tensor, projected_depth: torch
     computed_depth: z of the target points moved into the source camera; projected_depth: the source depth
     sampled where they land (both from `geometry.inverse_warp(..., src_depth=...)`). Clamped to [0, 1] as
     SC-SfMLearner does (points behind the camera, z <= 0, give 1 where the sum is positive).
+
+    >>> geometric_inconsistency(torch.tensor([[[[3.0, 2.0]]]]), torch.tensor([[[[1.0, 2.0]]]]))
+    tensor([[[[0.5000, 0.0000]]]])
     """
     _check("computed_depth", computed_depth, 1)
     _check("projected_depth", projected_depth, 1, like=computed_depth)
@@ -316,6 +326,13 @@ def motion_sparsity_loss(residual: torch.Tensor) -> torch.Tensor:
 
     residual [B,3,H,W]. m is detached (as in Li et al.); the penalty behaves like L1 for |t| << m and like
     the sparser L^(1/2) for |t| >> m. A zero field gives exactly 0.
+
+    >>> float(motion_sparsity_loss(torch.zeros(1, 3, 4, 4)))
+    0.0
+    >>> field = torch.zeros(1, 3, 4, 4)
+    >>> field[:, 2, :2, :2] = 1.0  # one object moving 1 along z: m = 0.25 on that channel
+    >>> round(float(motion_sparsity_loss(field)), 4)  # (4 x 2 m sqrt(1 / m + 1) + 12 x 2 m) / 48 entries
+    0.2182
     """
     _check("residual", residual, 3)
     t = residual.abs()
