@@ -13,7 +13,38 @@ after; its first steps give the same losses to the last bit), so `--reuse last=r
 phase1.pt / phase2.pt instead of training them again; `--reuse none=runs/ablation/dam_none` does the same
 for a finished no-DAM branch. A reused run's config must equal the branch's in every field but `train.phases`.
 
-Run (writes benchmarks/results/ablation.json; the runs go to --out):
+Seeds (`--seeds N`): each seed (`train.seed` 0..N-1) trains its own two branches and A1-A4, and the tables give
+mean +- std over the seeds; for each of the paper's claims (`CLAIMS`: Table 3's "A is better than B" and
+Table 5's "CSAC's L_mr raises the moving IoU") the paired difference over the seeds is called "holds" when its
+mean exceeds its spread (and 1e-3), "reversed" when it is as far the other way. `--report JSON` reprints a run.
+
+Measured with 3 seeds (the six-part-car world; the demo's schedule, 250 + 100 + 50 steps of phases 1-3, batch 4,
+the paper's weights; 24 training streets of seed 1, validation on 72 snippets of 4 streets of seed 7; 2-core
+CPU shared with up to four other jobs, 4210 s in all):
+
+    python benchmarks/bench_motion_ladder.py --profile   # writes out/ladder_data (as every non-quick ladder call)
+    python benchmarks/bench_ablation.py --data out/ladder_data --out runs/ablation3 --seeds 3 \
+        --results benchmarks/results/ablation_seeds.json
+
+    model  DAM CSAC   p1 all         p1 obj         p3 all         p3 obj         (constant depth 0.571)
+    A1     -   -      0.308+-0.005   0.785+-0.120   0.275+-0.019   0.820+-0.026
+    A2     -   x      0.308+-0.005   0.785+-0.120   0.335+-0.045   0.759+-0.140
+    A3     x   -      0.300+-0.043   0.669+-0.142   0.272+-0.032   0.771+-0.052
+    A4     x   x      0.300+-0.043   0.669+-0.142   0.327+-0.061   0.712+-0.096
+
+    Table 5   moving IoU      EPE ratio      box alone      Otsu fg        CSAC on the true field
+    A3 (L_mr off) 0.000+-0.000   1.003+-0.006   0.618+-0.001   0.338+-0.020   0.614+-0.034
+    A4 (L_mr on)  0.023+-0.011   0.987+-0.117   0.618+-0.001   0.349+-0.036   0.628+-0.072
+
+Verdicts (gain = paired mean difference in the paper's direction, spread = its std over the seeds): CSAC on
+all pixels is *reversed* (A2 vs A1 -0.060, spread 0.029; A4 vs A3 -0.054, spread 0.031: in this short phase 3
+L_mr makes the depth worse); CSAC on object pixels +0.062 / +0.060 within spread (0.136 / 0.135); DAM
+(A3 vs A1, A4 vs A2) within spread on both; A4 vs A1 on objects holds (+0.108, spread 0.105), on all pixels
+within spread (-0.052, 0.057); L_mr raises the moving IoU (+0.022, spread 0.011: holds), but to 0.023
+against 0.618 for the box alone, and the EPE ratio stays at 1 (within spread): the field is not learned in
+this budget (the oracle ladder, bench_motion_ladder.py), so no claim about CSAC's segmentation is tested here.
+
+Earlier single-seed run (the one-box-per-car world, longer phases) -- run as:
     dacsac-lite synth --out out/pretrain_data --sequences 10 --frames 30 --height 64 --width 208 --seed 7
     python benchmarks/bench_ablation.py --data out/pretrain_data --out runs/ablation --set "train.epochs=[10,4,4]"
     python benchmarks/bench_ablation.py --data ... --quick     # smoke run: a few steps per phase
@@ -88,7 +119,8 @@ def check_reusable(run: Path, cfg: Config) -> None:
 
 MOTION_KEYS = ("motion_iou", "motion_iou_box", "motion_iou_otsu", "motion_iou_true", "motion_epe_ratio", "motion_cosine")
 # the paper's claims, as (better, worse, metric): Table 3 (lower AbsRel) and Table 5 (higher IoU after CSAC)
-CLAIMS = [("A2", "A1", "abs_rel_obj"), ("A4", "A3", "abs_rel_obj"), ("A3", "A1", "abs_rel"), ("A4", "A2", "abs_rel"),
+CLAIMS = [("A2", "A1", "abs_rel"), ("A2", "A1", "abs_rel_obj"), ("A4", "A3", "abs_rel"), ("A4", "A3", "abs_rel_obj"),
+          ("A3", "A1", "abs_rel"), ("A3", "A1", "abs_rel_obj"), ("A4", "A2", "abs_rel"), ("A4", "A2", "abs_rel_obj"),
           ("A4", "A1", "abs_rel"), ("A4", "A1", "abs_rel_obj"), ("A4", "A3", "motion_iou"), ("A4", "A3", "motion_epe_ratio")]
 LOWER_IS_BETTER = {"abs_rel", "abs_rel_obj", "motion_epe_ratio"}
 TIE = 1e-3  # a mean difference below this (the tables' last digit) is no difference
@@ -171,7 +203,7 @@ def print_tables(stats: dict, verdicts: list[dict], seeds: int) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", required=True, help="prepared synthetic dataset (with val.txt)")
+    parser.add_argument("--data", help="prepared synthetic dataset (with val.txt); needed unless --report")
     parser.add_argument("--out", default="runs/ablation", help="folder of the training runs")
     parser.add_argument("--quick", action="store_true", help="a few steps per phase (smoke run)")
     parser.add_argument("--seeds", type=int, default=1, help="train.seed 0..N-1, each a full set of runs (out/seed<N>)")
@@ -179,7 +211,16 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--reuse", action="append", default=[], metavar="DAM=RUN_DIR",
                         help="phases 1-2 of branch DAM (none, last) of seed 0 from a finished run with its config (repeatable)")
     parser.add_argument("--results", type=Path, default=RESULTS, help="JSON written here")
+    parser.add_argument("--report", type=Path, default=None, metavar="JSON",
+                        help="no training: the tables and verdicts of a results JSON written before")
     args = parser.parse_args(argv)
+    if args.report:
+        saved = json.loads(args.report.read_text())
+        stats, verdicts = seed_statistics(saved["per_seed"]), judge_claims(saved["per_seed"])
+        print_tables(stats, verdicts, saved["seeds"])
+        return {**saved, "models": stats, "claims": verdicts}
+    if not args.data:
+        parser.error("--data is needed (or --report JSON)")
     if args.seeds < 1:
         parser.error(f"--seeds must be at least 1, got {args.seeds}")
     out = Path(args.out)
