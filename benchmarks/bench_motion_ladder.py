@@ -68,12 +68,19 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
     rung 0 for 3000 steps (floor 0.3; n0_sup_3000)             500: 0.54 0.94 0.27  1000: 0.37 0.96 0.39
                                                                1500: 0.31 0.98 0.51  2000: 0.34 0.98 0.50
                                                                2500: 0.30 0.98 0.56  3000: 0.32 0.99 0.54
+    rung 1, R 600 + phase 3 600 as above, then phase 3 R 1800 more (--init its last.pt; n1_recipe_p3_long):
+        +300: 0.33 0.89 0.20  +600: 0.31 0.90 0.21  +900: 0.32 0.88 0.20  +1200: 0.31 0.92 0.21
+        +1500: 0.32 0.87 0.19  +1800: 0.39 0.91 0.22   (3000 steps in all)
+    rung 1, R phase 2 with lambda_p 0 (no L_p at all; n1_recipe_no_lp)
+        150: 0.99 0.25 0.00   300: 0.67 0.70 0.12   450: 0.53 0.78 0.18   600: 0.49 0.84 0.16
 
 Where the moving IoU is lost (`--diagnose CKPT`, validation pairs (t+1, t), 67 moving cars):
 
     checkpoint                          car cosine  |v| ratio  inlier share  fg not car  Eq.5 alive fg/bg  saturated fg/bg
     rung 1, R 600 + phase 3 600         0.995       0.68       0.17          0.23        0.23 / 0.10       0.43 / 0.11
     rung 0, supervised 600 steps        0.996       0.35       0.32          0.23        0.18 / 0.10       0.50 / 0.08
+    rung 1, R, 3000 steps in all        0.994       0.93       0.21          0.23        0.19 / 0.11       0.44 / 0.13
+    rung 0, supervised 3000 steps       0.998       0.64       0.58          0.23        0.19 / 0.13       0.42 / 0.12
 
 (medians over cars; "fg not car": share of the boxes' Otsu foreground that is road or background; "alive":
 share of pixels where Eq. 5's gradient is at least 0.3 of its peak; "saturated": relative gap above 0.5,
@@ -85,8 +92,13 @@ gradient only near the refined magnitude (23 % of the fg pixels, 10 % of the bg 
 fg set it raises is road under the car, a larger lambda_mr blows the field up (EPE ratio 0.94) and a larger
 lambda_ms blurs it further. Wider refinement blocks do not sharpen the supervised field either, so the
 fine decoder's width is not what limits it; training time does: the supervised field's IoU climbs from
-0.27 (500 steps) to 0.54-0.56 (2500-3000 steps). Rung 1's IoU stays at 0.21-0.24 over its 1200 steps
-(must-show 0.6; CSAC on the true field 0.80, box alone 0.62): not reached.
+0.27 (500 steps) to 0.54-0.56 (2500-3000 steps). The self-supervised field does not follow: over 3000 steps
+its IoU stays at 0.19-0.22 while its mean vector per car becomes better than the supervised one's (length
+0.93 of the truth against 0.64) -- it is not rigid on the car (21 % of a car's pixels are inliers, against 58 %
+for the supervised field at the same EPE ratio, 0.3). Without L_p the field learns as fast (L_g carries it):
+nothing in the objective asks for one vector per car, and Eq. 5, which should, saturates. A term that pulls a
+box's foreground inliers to their refined vector without saturating is the next thing to try. Rung 1's IoU:
+0.19-0.24 (must-show 0.6; CSAC on the true field 0.80, box alone 0.62): not reached.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
