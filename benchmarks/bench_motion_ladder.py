@@ -73,6 +73,14 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
         +1500: 0.32 0.87 0.19  +1800: 0.39 0.91 0.22   (3000 steps in all)
     rung 1, R phase 2 with lambda_p 0 (no L_p at all; n1_recipe_no_lp)
         150: 0.99 0.25 0.00   300: 0.67 0.70 0.12   450: 0.53 0.78 0.18   600: 0.49 0.84 0.16
+    from the R phase-2 checkpoint, phase 3 R with `loss.csac_attract` (L_mr + a x attraction_loss, new):
+        a 1 (out-of-repo run of the same code)  +100: 0.37 0.88 0.24  +200: 0.38 0.80 0.28  +300: 0.39 0.86 0.27
+                                                +400: 0.37 0.77 0.26
+        a 5 (n1_p3_attract5)                    +100: 0.54 0.89 0.28  +200: 0.55 0.83 0.35  +300: 0.62 0.82 0.30
+                                                +400: 0.63 0.84 0.36 (out-of-repo run)
+      (the paper's L_mr alone from the same weights: +100 0.37 0.85 0.21, +200 0.36 0.86 0.22): the attraction
+      raises the IoU to 0.26-0.36, the best self-supervised so far, at the price of a larger EPE ratio with a 5
+      (the refined vector it pulls to is shorter than the truth); still far from 0.6.
 
 Where the moving IoU is lost (`--diagnose CKPT`, validation pairs (t+1, t), 67 moving cars):
 
@@ -97,8 +105,9 @@ its IoU stays at 0.19-0.22 while its mean vector per car becomes better than the
 0.93 of the truth against 0.64) -- it is not rigid on the car (21 % of a car's pixels are inliers, against 58 %
 for the supervised field at the same EPE ratio, 0.3). Without L_p the field learns as fast (L_g carries it):
 nothing in the objective asks for one vector per car, and Eq. 5, which should, saturates. A term that pulls a
-box's foreground inliers to their refined vector without saturating is the next thing to try. Rung 1's IoU:
-0.19-0.24 (must-show 0.6; CSAC on the true field 0.80, box alone 0.62): not reached.
+box's foreground inliers to their refined vector without saturating (`loss.csac_attract`, above) lifts the
+IoU to 0.26-0.36 in 200-400 steps. Rung 1's IoU: at most 0.36 (must-show 0.6; CSAC on the true field 0.80,
+box alone 0.62): not reached.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 

@@ -29,7 +29,8 @@ import torch.nn.functional as F
 from kornia.filters import gaussian_blur2d
 from kornia.metrics import ssim
 
-from dacsac_lite.csac import box_pixels, csac_loss
+from dacsac_lite.csac import EPS as CSAC_EPS
+from dacsac_lite.csac import CSACResult, box_pixels, csac_loss, magnitude
 from dacsac_lite.geometry import check_intrinsics, pixels_to_grid
 from dacsac_lite.valuecheck import check_finite, check_values
 
@@ -264,13 +265,36 @@ def height_prior_loss(
 
 
 def motion_regularization_loss(
-    residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], **csac_options
+    residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], attract: float = 0.0, **csac_options
 ) -> torch.Tensor:
     """L_mr (§3.3, Eq. 5): CSAC on the residual field [B,3,H,W] in the boxes, with depth [B,1,H,W] -> scalar.
 
     `csac_options` go to `dacsac_lite.csac.csac_loss` (alpha, beta, num_hypotheses, generator, ...).
+    `attract` > 0 (a departure, `loss.csac_attract`): plus `attract` times `attraction_loss`, which pulls each
+    box's foreground to its refined vector (Eq. 5's sigmoid passes no gradient far from the refined magnitude).
     """
-    return csac_loss(residual, depth, boxes, **csac_options).loss
+    result = csac_loss(residual, depth, boxes, **csac_options)
+    if attract <= 0:
+        return result.loss
+    return result.loss + attract * attraction_loss(residual, result, boxes, csac_options.get("eps", CSAC_EPS))
+
+
+def attraction_loss(residual: torch.Tensor, result: CSACResult, boxes: list[torch.Tensor], eps: float = CSAC_EPS) -> torch.Tensor:
+    """Mean over the boxes' Otsu-foreground pixels of `min(2, |v_q - v_f|_1 / |v_f|)`, weighted by the inlier score.
+
+    residual [B,3,H,W] (differentiable), `result` the `csac_loss` of it in `boxes` (v_f = its refined fg vector
+    per box, detached; inlier scores clamped to at least 0.05, so an outlier of the car is still pulled in).
+    A departure: one vector per object, the rigid-body assumption of §3.3 made a loss that does not saturate.
+    """
+    B, _, H, W = residual.shape
+    px = box_pixels(boxes, H, W, residual.device)
+    if len(px.count) == 0:
+        return residual.sum() * 0.0
+    v = residual.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel]
+    weight = result.inlier_map.detach().reshape(-1)[px.pixel].clamp(min=0.05) * result.fg_mask.reshape(-1)[px.pixel]
+    target = result.fg_motion[px.box]
+    distance = (v - target).abs().sum(1) / magnitude(target).clamp_min(eps)
+    return (weight * distance.clamp(max=2.0)).sum() / weight.sum().clamp_min(1.0)
 
 
 def motion_edge_weights(depth: torch.Tensor, tau: float = TAU) -> tuple[torch.Tensor, torch.Tensor]:

@@ -59,6 +59,8 @@ class LossOptions:
       the field divided by the RMS of the pair's total translation `t + t_res`, Li et al. 2020's
       `normalize_motion_map`: scale-free, in units of the camera's motion);
     - `csac_relative_floor`: Eq. 3's per-axis denominator at least this fraction of |v_h| (`csac.relative_l1`);
+    - `csac_attract`: L_mr plus this times `losses.attraction_loss` (each box's foreground pulled to its refined
+      vector without Eq. 5's saturation; 0 is the paper's L_mr);
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
       steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
@@ -73,6 +75,7 @@ class LossOptions:
     csac_hypotheses: int | None = DEFAULT_NUM_HYPOTHESES
     csac_eps: float = CSAC_EPS
     csac_relative_floor: float = 0.0
+    csac_attract: float = 0.0
     ssim_window: int = SSIM_WINDOW
     photometric_blur: list[float] = field(default_factory=list)
     motion_normalization: str = "none"
@@ -103,6 +106,8 @@ def check_loss_options(o: LossOptions) -> None:
             raise ValueError(f"loss.{name} must be a positive finite number, got {getattr(o, name)!r}")
     if not (_finite(o.csac_relative_floor) and o.csac_relative_floor >= 0):
         raise ValueError(f"loss.csac_relative_floor must be a finite number >= 0, got {o.csac_relative_floor!r}")
+    if not (_finite(o.csac_attract) and o.csac_attract >= 0):
+        raise ValueError(f"loss.csac_attract must be a finite number >= 0, got {o.csac_attract!r}")
     if not (isinstance(o.ssim_window, int) and o.ssim_window >= 3 and o.ssim_window % 2 == 1):
         raise ValueError(f"loss.ssim_window must be an odd int >= 3, got {o.ssim_window!r}")
     if not all(_finite(b) and b > 0 for b in o.photometric_blur):
@@ -206,7 +211,8 @@ def objective(
         )
 
     def regularization() -> torch.Tensor:
-        return motion_regularization_loss(residual, D2, _frame_boxes(batch, targets), **options.csac_options())
+        return motion_regularization_loss(residual, D2, _frame_boxes(batch, targets), attract=options.csac_attract,
+                                          **options.csac_options())
 
     terms_fn = {
         "p": photometric,

@@ -26,6 +26,7 @@ from dacsac_lite.losses import (
     sample_at,
     smoothness_loss,
 )
+from dacsac_lite.objective import LossOptions
 
 C1, C2 = 0.01**2, 0.03**2
 
@@ -269,6 +270,28 @@ def test_motion_regularization_is_csac_hand_value():
     loss = motion_regularization_loss(res, depth, boxes, num_hypotheses=None)
     want = 1.0 / (1.0 + math.exp(6.0))  # 1 - (1 - sigmoid(30 * (0 - 0.2))) = sigmoid(-6)
     assert abs(loss.item() - want) < 1e-6
+
+
+def test_attraction_pulls_the_foreground_to_its_refined_vector_hand_value():
+    """`loss.csac_attract`: 0 on a rigid foreground; one fg outlier adds attract x its clamped score x distance."""
+    H, W = 8, 8
+    depth = torch.full((1, 1, H, W), 20.0)
+    depth[..., :4, :] = 5.0  # the near half is Otsu's foreground: 32 pixels
+    res = torch.zeros(1, 3, H, W)
+    res[:, 0, :4] = 0.5
+    res[:, 0, 4:] = 0.05
+    boxes = [torch.tensor([[0.0, 0.0, 8.0, 8.0]])]
+    paper = motion_regularization_loss(res, depth, boxes, num_hypotheses=None)
+    rigid = motion_regularization_loss(res, depth, boxes, attract=2.0, num_hypotheses=None)
+    assert abs(rigid.item() - paper.item()) < 1e-7  # every fg vector is the refined one
+    res[:, 0, 0, 0] = 0.0  # one fg pixel does not move: an outlier (score ~0, clamped to 0.05), distance 1
+    paper = motion_regularization_loss(res, depth, boxes, num_hypotheses=None)
+    pulled = motion_regularization_loss(res, depth, boxes, attract=2.0, num_hypotheses=None)
+    inlier = 1.0 / (1.0 + math.exp(-6.0))  # F(0) = 1 - sigmoid(-6) of the 31 others
+    want = 0.05 * 1.0 / (31 * inlier + 0.05)
+    assert abs((pulled - paper).item() - 2.0 * want) < 1e-6
+    with pytest.raises(ValueError, match="csac_attract"):
+        LossOptions(csac_attract=-1.0)
 
 
 # ----------------------------------------------------------------------------------------------
