@@ -80,7 +80,13 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
                                                 +400: 0.63 0.84 0.36 (out-of-repo run)
       (the paper's L_mr alone from the same weights: +100 0.37 0.85 0.21, +200 0.36 0.86 0.22): the attraction
       raises the IoU to 0.26-0.36, the best self-supervised so far, at the price of a larger EPE ratio with a 5
-      (the refined vector it pulls to is shorter than the truth); still far from 0.6.
+      (the refined vector it pulls to is shorter than the truth); still far from 0.6. Longer, a 5 does not hold
+      (n1_p3_attract5_800): +200 0.54 0.81 0.37  +400 0.59 0.86 0.30  +600 0.73 0.81 0.28  +800 0.85 0.43 0.13.
+    rung 3, the demo's schedule (250 + 100 + 50), R + csac_attract 5 (n3_demo_recipe_attract5): end of phase 2
+      1.00 0.27 0.06 (step 350), after phase 3 1.02 -0.14 0.55 (Otsu 0.33, box 0.62, true field 0.59; depth
+      AbsRel 0.32): the IoU passes the Otsu foreground while the field points the wrong way. A rigid field per
+      box is all the moving-car IoU asks for (it does not score the motion, nor static boxes that move): read
+      the IoU only next to the EPE ratio.
 
 Where the moving IoU is lost (`--diagnose CKPT`, validation pairs (t+1, t), 67 moving cars):
 
