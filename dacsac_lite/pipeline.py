@@ -363,10 +363,12 @@ class DacsacModel(nn.Module):
         (`inverse_consistent_poses`: `vec2mat((v_ab - v_ba) / 2)`, whose inverse is the motion b -> a; or the
         first call alone when `inverse_consistent_ego` is off).
         """
+        if not self.inverse_consistent_ego:  # the other order would be computed for nothing
+            return pose_vec2mat(self.motion_net.ego_vector(I_a, D_a, I_b, D_b))
         vectors = self.motion_net.ego_vector(torch.cat([I_a, I_b]), torch.cat([D_a, D_b]), torch.cat([I_b, I_a]),
                                              torch.cat([D_b, D_a]))
         ab, ba = vectors.chunk(2)
-        return self._ego_poses({(0, 1): ab, (1, 0): ba})[(0, 1)]
+        return inverse_consistent_poses({(0, 1): ab, (1, 0): ba})[(0, 1)]
 
     def _residual(
         self,
