@@ -38,6 +38,7 @@ PAPER_GAMMAS = (0.3, 1.5)  # supplement: {gamma1, gamma2} = {0.3, 1.5} "based on
 SC_SFM_GAMMAS = (0.15, 0.425)  # SC-SfMLearner's 0.15 * L1 + 0.85 * (1 - SSIM) / 2 in this function's form
 SSIM_WINDOW = 3  # SC-SfMLearner / Monodepth2 use a 3x3 window
 INCONSISTENCY_THRESHOLD = 0.1  # Insta-DM masks pixels with D_diff > 0.1 out of its motion consistency loss
+MS_NORMS = ("l2", "l1")  # L_ms: Eq. 7 squares the weighted gradient; "l1" is a departure (loss.ms_norm)
 TAU = 0.1  # Eq. 7 (label eq_8 in the LaTeX source): "we set tau = 0.1"
 SUPPLEMENT_TAUS = (1.0, 0.5, 0.1, 0.05)  # supplement Table "different tau"
 EPS = 1e-7  # mean normalisation of disparity / depth (Monodepth2's 1e-7)
@@ -306,20 +307,25 @@ def motion_edge_weights(depth: torch.Tensor, tau: float = TAU) -> tuple[torch.Te
     return torch.exp(-gradient_x(d).abs() / tau), torch.exp(-gradient_y(d).abs() / tau)
 
 
-def motion_smoothness_loss(residual: torch.Tensor, depth: torch.Tensor, tau: float = TAU) -> torch.Tensor:
+def motion_smoothness_loss(residual: torch.Tensor, depth: torch.Tensor, tau: float = TAU, norm: str = "l2") -> torch.Tensor:
     """L_ms (Eq. 7): `sum (grad T_res * exp(-grad D / tau))^2` per pixel -> scalar.
 
     residual [B,3,H,W], depth [B,1,H,W] (mean-normalised here, then |forward difference|). For each axis
     the squared weighted gradient is summed over the 3 translation components and averaged over pixels;
     the x and y terms are added. The depth is detached: the edge weights guide the motion field, L_ms does
-    not train depth.
+    not train depth. `norm` "l1" (a departure, `loss.ms_norm`): the absolute instead of the squared weighted
+    gradient (an edge-aware total variation, whose minimisers are piecewise constant: one vector per object);
+    "l2" is Eq. 7.
     """
     _check("residual", residual, 3)
     _check("depth", depth, 1, like=residual)
+    if norm not in MS_NORMS:
+        raise ValueError(f"norm must be one of {MS_NORMS}, got {norm!r}")
     wx, wy = motion_edge_weights(depth.detach(), tau)
-    loss_x = (gradient_x(residual) * wx).square().sum(dim=1).mean()
-    loss_y = (gradient_y(residual) * wy).square().sum(dim=1).mean()
-    return loss_x + loss_y
+    gx, gy = gradient_x(residual) * wx, gradient_y(residual) * wy
+    if norm == "l1":
+        return gx.abs().sum(dim=1).mean() + gy.abs().sum(dim=1).mean()
+    return gx.square().sum(dim=1).mean() + gy.square().sum(dim=1).mean()
 
 
 def blur(image: torch.Tensor, sigma: float) -> torch.Tensor:

@@ -16,6 +16,7 @@ import torch
 from dacsac_lite.csac import DEFAULT_NUM_HYPOTHESES
 from dacsac_lite.csac import EPS as CSAC_EPS
 from dacsac_lite.losses import (
+    MS_NORMS,
     PAPER_GAMMAS,
     SSIM_WINDOW,
     TAU,
@@ -61,6 +62,8 @@ class LossOptions:
     - `csac_relative_floor`: Eq. 3's per-axis denominator at least this fraction of |v_h| (`csac.relative_l1`);
     - `csac_attract`: L_mr plus this times `losses.attraction_loss` (each box's foreground pulled to its refined
       vector without Eq. 5's saturation; 0 is the paper's L_mr);
+    - `ms_norm`: "l2" (Eq. 7) or "l1": L_ms on the absolute weighted gradient (`losses.motion_smoothness_loss`;
+      piecewise-constant fields, one vector per object, cost less than under the square);
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
       steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
@@ -79,6 +82,7 @@ class LossOptions:
     ssim_window: int = SSIM_WINDOW
     photometric_blur: list[float] = field(default_factory=list)
     motion_normalization: str = "none"
+    ms_norm: str = "l2"
     ramp_steps: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -114,6 +118,8 @@ def check_loss_options(o: LossOptions) -> None:
         raise ValueError(f"loss.photometric_blur must list positive standard deviations (pixels), got {o.photometric_blur}")
     if o.motion_normalization not in MOTION_NORMALIZATIONS:
         raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")
+    if o.ms_norm not in MS_NORMS:
+        raise ValueError(f"loss.ms_norm must be one of {MS_NORMS}, got {o.ms_norm!r}")
     bad = {k: n for k, n in o.ramp_steps.items() if k not in LOSS_KEYS or not isinstance(n, int) or n < 0}
     if bad:
         raise ValueError(f"loss.ramp_steps must map loss keys {LOSS_KEYS} to step counts >= 0, got {bad}")
@@ -220,7 +226,7 @@ def objective(
         "s": lambda: smoothness_loss(1.0 / outputs.depths.flatten(0, 1), outputs.images.flatten(0, 1)),
         "h": height,
         "mr": regularization,
-        "ms": lambda: motion_smoothness_loss(motion_field, D2, options.tau),
+        "ms": lambda: motion_smoothness_loss(motion_field, D2, options.tau, options.ms_norm),
         "mp": lambda: motion_sparsity_loss(motion_field),
         "mc": consistency,
     }

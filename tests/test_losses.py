@@ -197,6 +197,27 @@ def test_motion_smoothness_hand_values():
     assert abs(motion_smoothness_loss(res, step, tau=1.0).item() - want_vanilla) < 1e-7
 
 
+def test_motion_smoothness_l1_hand_values():
+    """loss.ms_norm l1: a ramp and a step of the same total rise cost the same (the square prefers the ramp)."""
+    H, W = 2, 5
+    depth = torch.ones(1, 1, H, W)
+    ramp = torch.zeros(1, 3, H, W)
+    ramp[:, 2] = 0.25 * torch.arange(W, dtype=torch.float32)  # rises 1.0 over 4 steps of 0.25
+    step = torch.zeros(1, 3, H, W)
+    step[:, 2, :, 2:] = 1.0  # rises 1.0 at once
+    assert abs(motion_smoothness_loss(ramp, depth, norm="l1").item() - 0.25) < 1e-7  # 4 x 0.25 / 4 differences
+    assert abs(motion_smoothness_loss(step, depth, norm="l1").item() - 0.25) < 1e-7
+    assert abs(motion_smoothness_loss(ramp, depth).item() - 0.0625) < 1e-7  # l2: 4 x 0.0625 / 4
+    assert abs(motion_smoothness_loss(step, depth).item() - 0.25) < 1e-7
+    edge = depth.clone()
+    edge[..., 2:] = 3.0  # mean 2.2: a normalised jump of 2 / 2.2 where the step is
+    w = math.exp(-(2 / 2.2) / 0.1)  # its edge weight, about 1e-4: the step is almost free, the ramp is not
+    assert abs(motion_smoothness_loss(step, edge, norm="l1").item() - w / 4) < 1e-7
+    assert abs(motion_smoothness_loss(ramp, edge, norm="l1").item() - (0.75 + 0.25 * w) / 4) < 1e-6
+    with pytest.raises(ValueError, match="norm"):
+        motion_smoothness_loss(step, depth, norm="l3")
+
+
 def test_motion_sparsity_hand_values():
     zero = torch.zeros(2, 3, 5, 6, requires_grad=True)
     loss = motion_sparsity_loss(zero)
