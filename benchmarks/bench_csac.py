@@ -1,15 +1,13 @@
 """Speed, memory and sampling choices of CSAC (paper §3.3, Algorithm 1) on batches of KITTI-like boxes.
 
-Batch 4, 8 boxes per image of car-like sizes, at 416x128 and 832x256. Compares `csac_loss` (vectorised over
-every box and hypothesis) with the per-box, per-hypothesis Python loop of tests/csac_reference.py (its inner
-work vectorised over the pixels of the set, as a CPU implementation of the paper would run), forward and
-backward. Also measures:
+Batch 4, 8 boxes per image of car-like sizes, at 416x128 and 832x256. Compares `csac.csac_loss` (vectorised
+over every box and hypothesis, `dacsac_lite.csac_kernels`) with `csac.algorithm1`, the per-box,
+per-hypothesis Python loop (its inner work vectorised over the pixels of the set, as a CPU implementation of
+the paper would run), forward and backward. Also measures:
 
 - the arithmetic floor: one elementwise pass over the `[sets, hypotheses, pixels]` score entries;
 - peak memory (CPU: the process's resident high-water mark, reset before each call; GPU: the allocator's);
-- the `num_hypotheses` trade-off: spread of the loss over generator seeds against the time (8 ... 128);
-- `num_queries` (score estimated on a random subset of the set): how often the chosen hypothesis changes,
-  and the exact Eq. 3 score of the hypothesis it picks relative to the exact choice.
+- the `num_hypotheses` trade-off: spread of the loss over generator seeds against the time (8 ... 128).
 
 Speed-ups are medians over 15 rounds of the ratio of two CPU times measured back to back (with quartiles),
 because this machine's speed drifts by +-30 % over minutes. Prints tables and writes
@@ -35,7 +33,9 @@ the machine state as well as of the code (the code of 2026-12-14, b1f5071, measu
 in the same state: num_queries=64 11.1x and 12.4x against 14.5x and 13.0x).
 
 Measured on this project's 2-core CPU, 1 thread, idle machine (2026-12-15), batch 4, 8 boxes per image;
-speed-up of the median round over the loop, range of three runs with the default malloc / one with the heap kept:
+speed-up of the median round over the loop, range of three runs with the default malloc / one with the heap
+kept. The loop then was `tests/csac_reference.py`, the loop that became `csac.algorithm1` (issue 21), and
+`num_queries` the option removed with it (below):
 
 | | 416x128 | 832x256 |
 |---|---|---|
@@ -44,6 +44,27 @@ speed-up of the median round over the loop, range of three runs with the default
 | num_queries 32, 64, 128, 256 | 15.8-20.5x / 17.7-20.8x | 12.1-15.1x / 13.4-14.7x |
 | exact over the one-pass floor | 14.3-16.6 / 14.4 | 12.8-13.9 / 13.3 |
 | peak memory (MB), default malloc: exact vs loop | 10.3-11.3 vs 9.8-10.4 | 40.1-50.6 vs 44.3-46.2 |
+
+The measured choices of `dacsac_lite.csac` and `dacsac_lite.csac_kernels`:
+
+- `csac.DEFAULT_NUM_HYPOTHESES` = 32 (the paper does not give N): the knee of the trade-off between the loss's
+  dependence on the draw and time. On 5 scenes of 4 images x 8 car-like boxes at 416x128, 40 seeds each
+  (relative std of the loss, mean relative gap to the exhaustive loss, CPU time of forward + backward
+  relative to 32 hypotheses, median of paired rounds, 1 thread, range of three runs): 8: 8.7 %, 13.8 %,
+  0.62-0.64; 16: 6.3 %, 7.1 %, 0.74-0.75; 32: 3.0 %, 3.4 %, 1; 64: 2.0 %, 2.2 %, 1.46-1.50; 128: 1.3 %,
+  1.5 %, 2.29-2.46. From 16 to 32 the spread halves for about 1.35x the time; from 32 to 64 it falls by only
+  a third for about 1.5x the time.
+- `csac_kernels.DEFAULT_CHUNK_SIZE` = 2^17 score entries: 27.7 ms at 416x128 against 30.5 (2^16) and 28.8
+  (2^18); 127.8 ms at 832x256, 2^18 and 2^19 within 0.5 % of it (forward + backward, exact scores, median of
+  12, 1 thread).
+- `csac_kernels.SIGMOID_LIMIT`: CPU sigmoid kernels take a slow overflow path for |z| > ~88, 6-10x slower per
+  entry; `csac_kernels.magnitude` sums squares axis by axis because `torch.linalg.vector_norm` reduces
+  3-vectors stored axis by axis about 10x slower on CPU; `scatter_vectors_` uses `scatter_add_`, the same sums
+  as `index_add_` in 0.8 instead of 1.4 ms.
+- `num_queries` (removed, issue 21: nothing but this benchmark and the tests used it) scored each hypothesis
+  on that many random vectors of its set instead of all, an approximation of Eq. 3. On one scene of the
+  speed table it changed the chosen hypothesis of 52-86 % of the sets and the loss by 18-39 % (256 down to 32
+  queries), for about 2x speed on CPU: not worth it for training.
 """
 
 from __future__ import annotations
@@ -56,16 +77,13 @@ import os
 import platform
 import re
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
 
 import dacsac_lite.csac as csac
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from csac_reference import csac_reference  # noqa: E402
+import dacsac_lite.csac_kernels as kernels
 
 RESULTS = Path(__file__).resolve().parent / "results" / "csac.json"
 
@@ -191,31 +209,34 @@ def _call(residual, depth, boxes, seed: int = 0, backward: bool = True, **kw):
     return out
 
 
-def _reference_call(residual, depth, boxes, num_hypotheses):
+def _loop_call(residual, depth, boxes, num_hypotheses):
+    """`csac.algorithm1` on the CPU, forward and backward (the per-box loop)."""
     r = residual.detach().cpu().requires_grad_()
-    out = csac_reference(r, depth.cpu(), [b.cpu() for b in boxes], num_hypotheses=num_hypotheses,
-                         generator=torch.Generator().manual_seed(0))
-    out["loss"].backward()
+    out = csac.algorithm1(r, depth.cpu(), [b.cpu() for b in boxes], num_hypotheses=num_hypotheses,
+                          generator=torch.Generator().manual_seed(0))
+    out.loss.backward()
     return out
 
 
 def _score_parts(residual, depth, boxes, num_hypotheses: int):
     """The inputs of the score stage (Algorithm 1, lines 10-11) and a function running only that stage."""
     B, _, H, W = residual.shape
-    px = csac.box_pixels(boxes, H, W, residual.device)
-    blocks = csac.set_blocks(csac.otsu_foreground(depth.reshape(-1)[px.pixel], px), px)
-    q = csac.gather_vectors(residual, csac.vector_index(blocks.pixel, H, W))
+    px = kernels.box_pixels(boxes, H, W, residual.device)
+    blocks = kernels.set_blocks(kernels.otsu_foreground(depth.reshape(-1)[px.pixel], px), px)
+    q = kernels.gather_vectors(residual, kernels.vector_index(blocks.pixel, H, W))
     gen = torch.Generator(device=residual.device).manual_seed(0)
-    hyp = csac.gather_vectors(residual, csac.vector_index(csac.draw_hypotheses(blocks, num_hypotheses, gen)[0], H, W))
-    return px, blocks, q, hyp, lambda: csac.hypothesis_scores(q, blocks.present, blocks.set_of, hyp, 30.0, 0.2)
+    hyp = kernels.draw_hypotheses(blocks, num_hypotheses, gen)[0]
+    hyp = kernels.gather_vectors(residual, kernels.vector_index(hyp, H, W))
+    return px, blocks, q, hyp, lambda: kernels.hypothesis_scores(q, blocks.present, blocks.set_of, hyp, 30.0, 0.2,
+                                                                 csac.EPS)
 
 
 def _floor_pass(entries: int, device: str):
     """One elementwise pass (a sigmoid, in place, in chunks of `DEFAULT_CHUNK_SIZE`) over `entries` scores."""
-    chunk = torch.rand(csac.DEFAULT_CHUNK_SIZE, device=device)
+    chunk = torch.rand(kernels.DEFAULT_CHUNK_SIZE, device=device)
 
     def run():
-        for _ in range(math.ceil(entries / csac.DEFAULT_CHUNK_SIZE)):
+        for _ in range(math.ceil(entries / kernels.DEFAULT_CHUNK_SIZE)):
             chunk.sigmoid_()
 
     return run
@@ -228,13 +249,11 @@ def speed(height: int, width: int, args) -> dict:
     px, blocks, q, hyp, score_stage = _score_parts(residual, depth, boxes, N)
     entries = int(blocks.present.sum()) * N
     cases = {
-        "reference_loop_cpu": lambda: _reference_call(residual, depth, boxes, N),
+        "reference_loop_cpu": lambda: _loop_call(residual, depth, boxes, N),
         "csac_exact_cpu": lambda: _call(residual, depth, boxes, num_hypotheses=N),
         "score_stage_cpu": score_stage,
         "floor_one_pass_cpu": _floor_pass(entries, "cpu"),
     }
-    for Q in args.num_queries:
-        cases[f"csac_queries{Q}_cpu"] = lambda Q=Q: _call(residual, depth, boxes, num_hypotheses=N, num_queries=Q)
     times = _time_round_robin(cases, args.repeats, "cpu")
     record = {
         "height": height,
@@ -248,7 +267,7 @@ def speed(height: int, width: int, args) -> dict:
         "times": times,
         "peak_memory_mb": {
             "csac_exact_cpu": _peak_memory_mb(lambda: _call(residual, depth, boxes, num_hypotheses=N), "cpu"),
-            "reference_loop_cpu": _peak_memory_mb(lambda: _reference_call(residual, depth, boxes, N), "cpu"),
+            "reference_loop_cpu": _peak_memory_mb(lambda: _loop_call(residual, depth, boxes, N), "cpu"),
         },
     }
     ref = times["reference_loop_cpu"]
@@ -258,8 +277,6 @@ def speed(height: int, width: int, args) -> dict:
     if args.device.startswith("cuda"):
         r, d, bx = residual.to(args.device), depth.to(args.device), [b.to(args.device) for b in boxes]
         gpu_cases = {"csac_exact_gpu": lambda: _call(r, d, bx, num_hypotheses=N)}
-        for Q in args.num_queries:
-            gpu_cases[f"csac_queries{Q}_gpu"] = lambda Q=Q: _call(r, d, bx, num_hypotheses=N, num_queries=Q)
         gpu_times = _time_round_robin(gpu_cases, max(args.repeats, 10), args.device)
         record["times"].update(gpu_times)
         record["peak_memory_mb"]["csac_exact_gpu"] = _peak_memory_mb(gpu_cases["csac_exact_gpu"], args.device)
@@ -301,47 +318,6 @@ def hypotheses_tradeoff(args) -> list[dict]:
     return rows
 
 
-def num_queries_effect(args) -> list[dict]:
-    """How `num_queries` changes the chosen hypotheses (same hypotheses, exact vs estimated Eq. 3 scores).
-
-    Per kind of set (fg, bg): the fraction of sets whose chosen hypothesis differs from the exact choice,
-    and the exact Eq. 3 score of the chosen hypothesis over that of the exact choice (1 = as good).
-    """
-    residual, depth, boxes = make_scene(args.batch, args.sizes[0][0], args.sizes[0][1], args.boxes, seed=2)
-    N = args.num_hypotheses
-    _, blocks, q, _, _ = _score_parts(residual, depth, boxes, N)
-    nonempty = blocks.count > 0
-    is_bg = torch.arange(len(nonempty)) >= len(nonempty) // 2  # sets: fg of every box, then bg
-    kinds = {"fg": nonempty & ~is_bg, "bg": nonempty & is_bg}
-
-    def exact_score(chosen):  # Eq. 3 of one hypothesis per set, on every vector
-        return csac.hypothesis_scores(q, blocks.present, blocks.set_of, chosen[:, None, :], 30.0, 0.2)[:, 0]
-
-    def hypotheses(out):
-        return torch.cat([out.fg_hypothesis, out.bg_hypothesis])
-
-    summary = []
-    for Q in args.num_queries:
-        stats = {f"{k}_{m}": [] for k in kinds for m in ("changed", "ratio")}
-        loss_diff = []
-        for seed in range(args.seeds):
-            exact = _call(residual, depth, boxes, seed=seed, backward=False, num_hypotheses=N)
-            est = _call(residual, depth, boxes, seed=seed, backward=False, num_hypotheses=N, num_queries=Q)
-            best, chosen = hypotheses(exact), hypotheses(est)
-            ratio = exact_score(chosen) / exact_score(best).clamp_min(1e-30)
-            for k, sel in kinds.items():
-                stats[f"{k}_changed"].append(float((chosen != best).any(1)[sel].float().mean()))
-                stats[f"{k}_ratio"].extend(ratio[sel].tolist())
-            loss_diff.append(abs(est.loss.item() - exact.loss.item()) / exact.loss.item())
-        row = {"num_queries": Q, "loss_rel_diff_mean": statistics.mean(loss_diff)}
-        for k in kinds:
-            row[f"{k}_sets_with_other_hypothesis"] = statistics.mean(stats[f"{k}_changed"])
-            row[f"{k}_exact_score_ratio_mean"] = statistics.mean(stats[f"{k}_ratio"])
-            row[f"{k}_exact_score_ratio_min"] = min(stats[f"{k}_ratio"])
-        summary.append(row)
-    return summary
-
-
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small images, few repeats (smoke run)")
@@ -357,7 +333,6 @@ def main(argv: list[str] | None = None) -> dict:
     args.seeds = 3 if args.quick else 40
     args.scenes = 1 if args.quick else 5
     args.tradeoff = [8, 32] if args.quick else [8, 16, 32, 64, 128]
-    args.num_queries = [64] if args.quick else [32, 64, 128, 256]
 
     result = {
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "torch": torch.__version__,
@@ -391,14 +366,6 @@ def main(argv: list[str] | None = None) -> dict:
         ratio = f"{r['time_vs_default']:.2f}" if r["time_vs_default"] else "-"
         print(f"  {r['num_hypotheses']:12d}  {r['loss_rel_std']:12.4f}  {r['fg_motion_rel_std']:17.4f}"
               f"  {r['exhaustive_loss_gap']:17.4f}  {r['cpu_min_ms']:16.1f}  {ratio:>10s}")
-    result["num_queries_effect"] = num_queries_effect(args)
-    print("\nnum_queries  other hypothesis (fg, bg)  exact score ratio fg (mean, min)  bg (mean, min)  loss rel diff")
-    for r in result["num_queries_effect"]:
-        print(f"  {r['num_queries']:9d}  {r['fg_sets_with_other_hypothesis']:.3f},"
-              f" {r['bg_sets_with_other_hypothesis']:.3f}"
-              f"  {r['fg_exact_score_ratio_mean']:.4f}, {r['fg_exact_score_ratio_min']:.4f}"
-              f"  {r['bg_exact_score_ratio_mean']:.4f}, {r['bg_exact_score_ratio_min']:.4f}"
-              f"  {r['loss_rel_diff_mean']:.5f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
     print(f"\nwrote {args.out}")

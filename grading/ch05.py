@@ -9,9 +9,9 @@ import torch
 from dacsac_lite import csac
 
 LIBRARY = {
-    "check_relative_l1": ["dacsac_lite.csac.relative_l1"],
-    "check_penalty": ["dacsac_lite.csac.contrastive_penalty", "dacsac_lite.csac._eq5",
-                      "dacsac_lite.csac._Eq5Penalty.forward"],
+    "check_relative_l1": ["dacsac_lite.csac.relative_l1", "dacsac_lite.csac_kernels.scaled_relative_l1"],
+    "check_penalty": ["dacsac_lite.csac.contrastive_penalty", "dacsac_lite.csac_kernels._eq5",
+                      "dacsac_lite.csac_kernels.PenaltySum.forward"],
 }
 
 

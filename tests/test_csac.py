@@ -1,26 +1,29 @@
-"""Tests of dacsac_lite.csac: hand-computed values, kornia's Otsu, and the per-box loop of Algorithm 1."""
+"""Tests of dacsac_lite.csac and its kernels: hand-computed values, kornia's Otsu, and `csac_loss` against the
+per-box loop `algorithm1`."""
 
 import math
 
 import pytest
 import torch
-from csac_reference import csac_reference
 from kornia.filters import otsu_threshold
 
 from dacsac_lite.csac import (
-    BLOCK,
-    _penalty_sides,
-    _PenaltySum,
+    algorithm1,
     box_pixels,
     contrastive_penalty,
     csac_loss,
-    draw_queries,
-    gather_vectors,
     inlier_score,
     motion_segmentation,
     otsu_foreground,
     relative_l1,
+)
+from dacsac_lite.csac_kernels import (
+    BLOCK,
+    PenaltySum,
+    gather_vectors,
+    penalty_sides,
     scaled_inlier_score,
+    scaled_relative_l1,
     scatter_vectors_,
     set_blocks,
     vector_index,
@@ -85,8 +88,20 @@ def test_scaled_inlier_score_is_eq4_and_saturates_without_nan():
     x = torch.tensor([0.0, 0.2, 1.0, 50.0, 1e30], dtype=torch.float64)
     expected = torch.tensor([_F(0.0), 0.5, _F(1.0), 0.0, 0.0], dtype=torch.float64)
     assert torch.allclose(scaled_inlier_score(30.0 * x, 30.0, 0.2), expected, atol=1e-12)
+    assert torch.allclose(scaled_inlier_score(30.0 * x, 30.0, 0.2), inlier_score(x), atol=1e-12)
     far = scaled_inlier_score(torch.tensor([1e4, 1e38]), 30.0, 0.2)  # float32, far past the overflow of exp
     assert torch.isfinite(far).all() and far.max() < 1e-30
+
+
+@pytest.mark.parametrize("relative_floor", [0.0, 0.3])
+def test_scaled_relative_l1_is_scale_times_relative_l1(relative_floor):
+    g = torch.Generator().manual_seed(2)
+    h = torch.randn(4, 1, 3, generator=g, dtype=torch.float64)
+    q = torch.randn(1, 6, 3, generator=g, dtype=torch.float64)
+    h[0, 0, 1] = 0.0  # an axis divided by eps (or by the floor)
+    fused = scaled_relative_l1(h, q, 0.01, 30.0, relative_floor)
+    assert fused.shape == (4, 6)
+    assert torch.allclose(fused, 30.0 * relative_l1(h, q, 0.01, relative_floor), rtol=1e-12)
 
 
 def test_gather_vectors_by_hand_and_scatter_is_its_adjoint():
@@ -112,20 +127,26 @@ def test_gather_vectors_by_hand_and_scatter_is_its_adjoint():
     assert (gather_vectors(r, index) * w).sum().item() == pytest.approx((r * back).sum().item(), rel=1e-12)
 
 
-def test_penalty_sum_gradient_reaches_the_field():
-    """The fused Eq. 5 sum: its value is the weighted sum of `contrastive_penalty`, its gradient passes gradcheck."""
+def test_penalty_sum_is_the_sum_of_contrastive_penalty_with_its_gradient():
+    """The fused Eq. 5 sum: value and gradient those of the weighted sum of `contrastive_penalty` through autograd."""
     g = torch.Generator().manual_seed(4)
     residual = torch.randn(2, 3, 2, 3, generator=g, dtype=torch.float64, requires_grad=True)
-    index = vector_index(torch.tensor([[3, 3, 7], [0, 11, 11]]), 2, 3)  # pixels gathered twice
+    pixel = torch.tensor([[3, 3, 7], [0, 11, 11]])  # pixels gathered twice
+    index = vector_index(pixel, 2, 3)
     m_bar = torch.tensor([[1.2], [0.6]], dtype=torch.float64)
     is_fg = torch.tensor([[True], [False]])
     weight = torch.tensor([[1.0, 1.0, 0.0], [1.0, 1.0, 1.0]], dtype=torch.float64)  # 0: a padding slot
 
     def total(r):
-        return _PenaltySum.apply(r, index, gather_vectors(r, index), *_penalty_sides(m_bar, is_fg, 1e-3), weight, 3.0, 0.2)
+        sides = penalty_sides(m_bar, is_fg, 1e-3)
+        return PenaltySum.apply(r, index, gather_vectors(r, index), *sides, weight, 3.0, 0.2)
 
-    plain = (weight * contrastive_penalty(gather_vectors(residual, index), m_bar, is_fg, 3.0, 0.2)).sum()
+    v = residual.permute(0, 2, 3, 1).reshape(-1, 3)[pixel]  # the same vectors, gathered with autograd
+    plain = (weight * contrastive_penalty(v, m_bar, is_fg, 3.0, 0.2)).sum()
     assert total(residual).item() == pytest.approx(plain.item(), rel=1e-12)
+    (grad_fused,) = torch.autograd.grad(total(residual), residual)
+    (grad_plain,) = torch.autograd.grad(plain, residual)
+    assert torch.allclose(grad_fused, grad_plain, atol=1e-12)
     assert torch.autograd.gradcheck(total, (residual,))
 
 
@@ -147,16 +168,19 @@ def test_box_pixels_half_open_and_clipped():
     assert len(box_pixels([torch.tensor([[2.0, 1.0, 2.0, 3.0]])], 3, 5).pixel) == 0  # zero width
 
 
-def test_box_errors():
+@pytest.mark.parametrize("csac", [csac_loss, algorithm1])
+def test_box_errors(csac):
     r, d = torch.zeros(1, 3, 4, 4), torch.ones(1, 1, 4, 4)
     with pytest.raises(ValueError, match="malformed"):
-        csac_loss(r, d, [torch.tensor([[3.0, 0.0, 1.0, 2.0]])])
+        csac(r, d, [torch.tensor([[3.0, 0.0, 1.0, 2.0]])])
     with pytest.raises(ValueError, match="NaN"):
-        csac_loss(r, d, [torch.tensor([[0.0, 0.0, float("nan"), 2.0]])])
+        csac(r, d, [torch.tensor([[0.0, 0.0, float("nan"), 2.0]])])
     with pytest.raises(ValueError, match=r"\[N,4\]"):
-        csac_loss(r, d, [torch.zeros(2, 3)])
+        csac(r, d, [torch.zeros(2, 3)])
     with pytest.raises(ValueError, match="list of 1"):
-        csac_loss(r, d, [])
+        csac(r, d, [])
+    with pytest.raises(ValueError, match="num_hypotheses"):
+        csac(r, d, [torch.zeros(0, 4)], num_hypotheses=0)
 
 
 @pytest.mark.parametrize("name", ["residual", "depth"])
@@ -223,53 +247,41 @@ def test_set_blocks_keep_row_order_and_pad_only_the_last_block():
     assert set(blocks.pixel[2, 70 - BLOCK :].tolist()) == {70}
 
 
-def test_drawn_queries_belong_to_their_set():
-    residual, depth, boxes = _random_case(6, dtype=torch.float32)
-    px = box_pixels(boxes, 24, 32)
-    is_fg = otsu_foreground(depth.reshape(-1)[px.pixel], px)
-    blocks = set_blocks(is_fg, px)
-    queries = draw_queries(blocks, 5, torch.Generator().manual_seed(0))
-    assert queries.count.tolist() == blocks.count.clamp(max=5).tolist()
-    for s in range(len(blocks.count)):
-        members = set(blocks.pixel.view(-1)[blocks.first[s] : blocks.first[s] + blocks.count[s]].tolist())
-        drawn = queries.pixel[queries.set_of == s][queries.present[queries.set_of == s]].tolist()
-        assert len(drawn) == min(5, len(members)) and set(drawn) <= members
-
-
 def test_inlier_score_leaves_its_input_alone():
     x = torch.tensor([0.0, 0.5])
     inlier_score(x)
     assert x.tolist() == [0.0, 0.5]
 
 
-def test_penalty_gradient_is_the_derivative_of_eq5():
-    g = torch.Generator().manual_seed(8)
-    v = torch.randn(6, 3, generator=g, dtype=torch.float64, requires_grad=True)
-    m_bar = torch.tensor([0.5, 3.0, 1.5, 0.5, 3.0, 1.5], dtype=torch.float64)
-    is_fg = torch.tensor([True, True, True, False, False, False])
-    assert torch.autograd.gradcheck(lambda x: contrastive_penalty(x, m_bar, is_fg, 30.0, 0.2), (v,))
-    # the same formula through autograd, written out: (m_bar - |v|) * side, hinge, sigmoid
-    side = torch.where(is_fg, 1.0, -1.0).double() / m_bar
-    plain = torch.sigmoid(30.0 * (((m_bar - v.norm(dim=1)) * side).clamp_min(0.0) - 0.2))
-    (grad_plain,) = torch.autograd.grad(plain.sum(), v)
-    (grad_lib,) = torch.autograd.grad(contrastive_penalty(v, m_bar, is_fg, 30.0, 0.2).sum(), v)
-    assert torch.allclose(grad_lib, grad_plain, atol=1e-12)
+def test_contrastive_penalty_by_hand():
+    """Eq. 5 with |v_bar| = 1: fg |v| = 0.5, 2 (gaps 0.5, 0), bg |v| = 3 (gap 2); 1 - F(x) = sigmoid(30 (x - 0.2))."""
+    v = torch.tensor([[0.5, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]], dtype=torch.float64, requires_grad=True)
+    is_fg = torch.tensor([True, True, False])
+    p = contrastive_penalty(v, torch.tensor(1.0, dtype=torch.float64), is_fg, 30.0, 0.2)
+    sigmoid = [1 / (1 + math.exp(-30.0 * (gap - 0.2))) for gap in (0.5, 0.0, 2.0)]
+    assert p.tolist() == pytest.approx(sigmoid, rel=1e-12)
+    (grad,) = torch.autograd.grad(p.sum(), v)
+    # slow fg vector: dp/dv_x = p (1 - p) * 30 * d(gap)/d|v| = -30 p (1 - p); the fast fg vector: hinge closed
+    assert grad[0].tolist() == pytest.approx([-30.0 * sigmoid[0] * (1 - sigmoid[0]), 0.0, 0.0], rel=1e-12)
+    assert grad[1].abs().max() == 0
+    assert grad[2].tolist() == pytest.approx([0.0, 0.0, 30.0 * sigmoid[2] * (1 - sigmoid[2])], abs=1e-12)
     zero = torch.zeros(1, 3, dtype=torch.float64, requires_grad=True)
-    (grad_zero,) = torch.autograd.grad(contrastive_penalty(zero, m_bar[:1], is_fg[:1], 30.0, 0.2).sum(), zero)
-    assert grad_zero.abs().max() == 0
+    (grad_zero,) = torch.autograd.grad(contrastive_penalty(zero, torch.tensor(0.5), True, 30.0, 0.2).sum(), zero)
+    assert grad_zero.abs().max() == 0  # the zero vector: gradient 0, not NaN
 
 
 # ----------------------------------------------------------------------------------------------
-# Algorithm 1 + Eq. 5: hand-computed, and against the per-box loop
+# Algorithm 1 + Eq. 5: hand-computed, and csac_loss against the per-box loop algorithm1
 # ----------------------------------------------------------------------------------------------
 
 
-def test_hand_computed_box():
+@pytest.mark.parametrize("csac", [csac_loss, algorithm1])
+def test_hand_computed_box(csac):
     """A 1x4 box: fg = three near pixels (1,0,0), (1,0,0), (0.5,0,0), bg = one far pixel (0.2,0,0)."""
     residual = torch.tensor([[1.0, 1.0, 0.5, 0.2], [0.0] * 4, [0.0] * 4], dtype=torch.float64).view(1, 3, 1, 4)
     residual.requires_grad_()
     depth = torch.tensor([1.0, 1.0, 1.0, 9.0], dtype=torch.float64).view(1, 1, 1, 4)
-    out = csac_loss(residual, depth, [torch.tensor([[0.0, 0.0, 4.0, 1.0]])], num_hypotheses=None)
+    out = csac(residual, depth, [torch.tensor([[0.0, 0.0, 4.0, 1.0]])], num_hypotheses=None)
     # best fg hypothesis (1,0,0): scores F(0) + F(0) + F(0.5) against 2 F(1) + F(0) for (0.5,0,0)
     w = _F(0.5)
     m_f = (2 * F0 + 0.5 * w) / (2 * F0 + w)
@@ -304,30 +316,52 @@ def _at_the_hinge(residual, depth, boxes, result) -> torch.Tensor:
     return kink.view(B, H, W)
 
 
-def _assert_matches_reference(residual, depth, boxes, map_atol):
-    """Exhaustive csac_loss against the reference loop: loss, gradient (off the kink of the hinge) and refined
-    vectors to 1e-5, inlier map to map_atol."""
-    ours_field, ref_field = residual.detach().requires_grad_(), residual.detach().requires_grad_()
-    ours = csac_loss(ours_field, depth, boxes, num_hypotheses=None)
-    ref = csac_reference(ref_field, depth, boxes)
-    assert abs(ours.loss.item() - ref["loss"].item()) < 1e-5
-    ours.loss.backward()
-    ref["loss"].backward()
-    smooth = ~_at_the_hinge(residual, depth, boxes, ours)[:, None].expand_as(residual)
-    assert torch.allclose(ours_field.grad[smooth], ref_field.grad[smooth], atol=1e-5)
-    assert torch.allclose(ours.fg_motion, ref["fg_motion"], atol=1e-5)
-    assert torch.allclose(ours.bg_motion, ref["bg_motion"], atol=1e-5)
-    assert torch.allclose(ours.inlier_map, ref["inlier_map"], atol=map_atol)
-    assert torch.equal(ours.fg_mask, ref["fg_mask"])
+def _assert_matches_algorithm1(residual, depth, boxes, map_atol=1e-5, same_hypotheses=True, **options):
+    """csac_loss against algorithm1 (same options, same generator seed): loss, gradient (off the kink of the
+    hinge) and refined vectors to 1e-5, inlier map to map_atol, masks, counts and box numbering exactly, and
+    the same best hypotheses where `same_hypotheses`."""
+    fast_field, loop_field = residual.detach().requires_grad_(), residual.detach().requires_grad_()
+    fast = csac_loss(fast_field, depth, boxes, generator=torch.Generator().manual_seed(3), **options)
+    loop = algorithm1(loop_field, depth, boxes, generator=torch.Generator().manual_seed(3), **options)
+    assert abs(fast.loss.item() - loop.loss.item()) < 1e-5
+    fast.loss.backward()
+    loop.loss.backward()
+    smooth = ~_at_the_hinge(residual, depth, boxes, fast)[:, None].expand_as(residual)
+    assert torch.allclose(fast_field.grad[smooth], loop_field.grad[smooth], atol=1e-5)
+    for name in ("fg_motion", "bg_motion"):
+        assert torch.allclose(getattr(fast, name), getattr(loop, name), atol=1e-5), name
+    if same_hypotheses:
+        for name in ("fg_hypothesis", "bg_hypothesis"):
+            assert torch.equal(getattr(fast, name), getattr(loop, name)), name
+    assert torch.allclose(fast.inlier_map, loop.inlier_map, atol=map_atol)
+    for name in ("fg_mask", "box_index", "fg_count", "bg_count"):
+        assert torch.equal(getattr(fast, name), getattr(loop, name)), name
+    assert fast.num_pixels == loop.num_pixels
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_exhaustive_equals_reference_loop(seed):
+def test_exhaustive_equals_algorithm1(seed):
     residual, depth, boxes = _random_case(seed)
-    _assert_matches_reference(residual, depth, boxes, map_atol=1e-5)
+    _assert_matches_algorithm1(residual, depth, boxes, num_hypotheses=None)
 
 
-def test_exhaustive_equals_reference_loop_float32_object_scenes():
+@pytest.mark.parametrize("seed", range(3))
+def test_random_hypotheses_equal_algorithm1(seed):
+    """With the same generator both draw the same hypotheses (one `torch.rand` table), so all results agree."""
+    residual, depth, boxes = _random_case(10 + seed)
+    _assert_matches_algorithm1(residual, depth, boxes, num_hypotheses=8)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [dict(alpha=10.0, beta=0.5, eps=0.05), dict(relative_floor=0.3), dict(num_hypotheses=5, relative_floor=0.3)],
+)
+def test_options_equal_algorithm1(options):
+    residual, depth, boxes = _random_case(20)
+    _assert_matches_algorithm1(residual, depth, boxes, **{"num_hypotheses": None, **options})
+
+
+def test_exhaustive_equals_algorithm1_float32_object_scenes():
     """float32 on object scenes: loss and refined vectors to 1e-5.
 
     Near-identical object vectors give hypotheses whose float32 scores tie to rounding, so the two
@@ -336,7 +370,7 @@ def test_exhaustive_equals_reference_loop_float32_object_scenes():
     for fluctuate in (False, True):
         residual, depth, boxes, _ = _object_scene(fluctuate)
         boxes = [torch.cat([boxes[0], torch.tensor([[-4.0, 20.0, 10.0, 40.0]])])]
-        _assert_matches_reference(residual, depth, boxes, map_atol=1e-3)
+        _assert_matches_algorithm1(residual, depth, boxes, map_atol=1e-3, same_hypotheses=False, num_hypotheses=None)
 
 
 def test_chunk_size_does_not_change_the_result():
@@ -346,14 +380,15 @@ def test_chunk_size_does_not_change_the_result():
     assert torch.allclose(a.loss, b.loss, atol=1e-12) and torch.allclose(a.inlier_map, b.inlier_map, atol=1e-12)
 
 
-def test_ties_go_to_the_lowest_index():
+@pytest.mark.parametrize("csac", [csac_loss, algorithm1])
+def test_ties_go_to_the_lowest_index(csac):
     """Two clusters of equal size and score: the one met first in the box (row-major) wins."""
     for first, second in ((0.5, -0.5), (-0.5, 0.5)):
         residual = torch.zeros(1, 3, 2, 4)
         residual[0, 0, :, :2] = first
         residual[0, 0, :, 2:] = second
         residual[0, 1:] = 1.0
-        out = csac_loss(residual, torch.ones(1, 1, 2, 4), [torch.tensor([[0.0, 0.0, 4.0, 2.0]])], num_hypotheses=None)
+        out = csac(residual, torch.ones(1, 1, 2, 4), [torch.tensor([[0.0, 0.0, 4.0, 2.0]])], num_hypotheses=None)
         assert out.fg_hypothesis[0, 0].item() == pytest.approx(first)
 
 
@@ -368,21 +403,12 @@ def test_random_hypotheses_reproducible_with_generator():
     assert all((vectors == h).all(1).any() for h in a.fg_hypothesis)
 
 
-def test_num_queries_covering_every_set_is_exact():
-    residual, depth, boxes = _random_case(2, dtype=torch.float32)
-    exact = csac_loss(residual, depth, boxes, num_hypotheses=16, generator=torch.Generator().manual_seed(0))
-    approx = csac_loss(
-        residual, depth, boxes, num_hypotheses=16, num_queries=10**6, generator=torch.Generator().manual_seed(0)
-    )
-    assert torch.equal(exact.loss, approx.loss)
-
-
 # ----------------------------------------------------------------------------------------------
 # One rigid object on a static background (Assumptions 1-2)
 # ----------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("mode", [dict(num_hypotheses=None), dict(), dict(num_queries=32)])
+@pytest.mark.parametrize("mode", [dict(num_hypotheses=None), dict()])
 def test_inlier_mask_matches_rigid_object(mode):
     residual, depth, boxes, mask = _object_scene()
     out = csac_loss(residual, depth, boxes, generator=torch.Generator().manual_seed(0), **mode)
@@ -455,6 +481,31 @@ def test_edge_cases(num_hypotheses):
     # all-zero motion: every hypothesis ties, refined vectors are 0, the loss is the floor
     out = _finite_and_differentiable(torch.zeros_like(r), d, [torch.tensor([[0.0, 0.0, 8.0, 6.0]])] * 2, **kw)
     assert out.fg_motion.abs().max() == 0 and out.loss.item() == pytest.approx(1 - F0, rel=1e-5)
+
+
+@pytest.mark.parametrize("num_hypotheses", [None, 4])
+def test_edge_cases_equal_algorithm1(num_hypotheses):
+    """No box, a box outside the image, a one-pixel box, constant depth, an all-zero field: the loop agrees."""
+    g = torch.Generator().manual_seed(0)
+    r, d = torch.randn(2, 3, 6, 8, generator=g), torch.rand(2, 1, 6, 8, generator=g) + 1.0
+    whole = torch.tensor([[0.0, 0.0, 8.0, 6.0]])
+    cases = [
+        (r, d, [torch.zeros(0, 4), torch.zeros(0, 4)]),
+        (r, d, [torch.tensor([[9.0, 0.0, 12.0, 3.0]]), torch.zeros(0, 4)]),
+        (r, d, [torch.tensor([[2.0, 3.0, 3.0, 4.0]]), torch.zeros(0, 4)]),
+        (r, torch.ones_like(d), [whole, whole]),
+        (torch.zeros_like(r), d, [whole, whole]),
+    ]
+    for residual, depth, boxes in cases:
+        fast, loop = (
+            csac(residual, depth, boxes, num_hypotheses=num_hypotheses, generator=torch.Generator().manual_seed(1))
+            for csac in (csac_loss, algorithm1)
+        )
+        assert fast.loss.item() == pytest.approx(loop.loss.item(), abs=1e-6) and fast.num_pixels == loop.num_pixels
+        for name in ("fg_motion", "bg_motion", "fg_hypothesis", "bg_hypothesis", "inlier_map"):
+            assert torch.allclose(getattr(fast, name), getattr(loop, name), atol=1e-6), name
+        for name in ("fg_mask", "box_index", "fg_count", "bg_count"):
+            assert torch.equal(getattr(fast, name), getattr(loop, name)), name
 
 
 def test_overlapping_boxes_take_the_maximum():
