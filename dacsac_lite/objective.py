@@ -142,11 +142,6 @@ def _check_weights(weights: Mapping[str, float]) -> dict[str, float]:
     return {k: float(w) for k, w in weights.items() if w > 0}
 
 
-def _stack(outputs: PipelineOutput, name: str) -> torch.Tensor:
-    """A field of every pair, concatenated along the batch -> [P*B,...]."""
-    return torch.cat([getattr(p, name) for p in outputs.pairs])
-
-
 def _frame_boxes(batch: Mapping, frames: list[int]) -> list[torch.Tensor]:
     """batch['boxes'] (B lists of S tensors [N,4]) for the given frames, frame-major -> list of len(frames)*B."""
     if "boxes" not in batch:
@@ -172,32 +167,29 @@ def objective(
     if not weights:
         raise ValueError("no loss has a positive weight")
     S = outputs.images.shape[1]
-    sources, targets = [p.source for p in outputs.pairs], [p.target for p in outputs.pairs]
+    f = outputs.stacked  # every pair's fields, pair-major [P*B,...]
+    sources, targets = [a for a, _ in outputs.pair_keys], [b for _, b in outputs.pair_keys]
     I2, D2 = _frames(outputs.images, targets), _frames(outputs.depths, targets)
-    valid = _stack(outputs, "valid")
-    if options.mask_disoccluded:
-        valid = valid & _stack(outputs, "ego_valid")
-    computed, projected = _stack(outputs, "computed_depth"), _stack(outputs, "projected_depth")
-    residual = _stack(outputs, "residual")
+    valid = f.valid & f.ego_valid if options.mask_disoccluded else f.valid
+    residual = f.residual
     gammas = tuple(options.gammas)
 
     def photometric() -> torch.Tensor:
-        warped, mask = _stack(outputs, "warped_image"), valid
+        mask = valid
         if options.auto_mask:
-            mask = mask & auto_mask(I2, _frames(outputs.images, sources), warped, gammas)
-        inconsistency = _stack(outputs, "inconsistency")
-        args = (mask, inconsistency, options.inconsistency_threshold, gammas, options.ssim_window)
-        terms = [photometric_loss(I2, warped, *args)]
-        pixels = _stack(outputs, "pixels") if options.photometric_blur else None
+            mask = mask & auto_mask(I2, _frames(outputs.images, sources), f.warped_image, gammas)
+        args = (mask, f.inconsistency, options.inconsistency_threshold, gammas, options.ssim_window)
+        terms = [photometric_loss(I2, f.warped_image, *args)]
         for sigma in options.photometric_blur:
             blurred = blur(outputs.images.flatten(0, 1), sigma).view_as(outputs.images)
-            terms.append(photometric_loss(_frames(blurred, targets), sample_at(_frames(blurred, sources), pixels), *args))
+            warped = sample_at(_frames(blurred, sources), f.pixels)
+            terms.append(photometric_loss(_frames(blurred, targets), warped, *args))
         return sum(terms) / len(terms)
 
     if options.motion_normalization == "none":
         motion_field = residual  # the field L_ms and L_mp see: in depth units, or in units of the total translation
     else:
-        motion_field = normalize_motion(residual, _stack(outputs, "T_2_to_1")[:, :3, 3, None, None] + residual)
+        motion_field = normalize_motion(residual, f.T_2_to_1[:, :3, 3, None, None] + residual)
 
     def height() -> torch.Tensor:
         frames = outputs.depths.transpose(0, 1).flatten(0, 1)  # frame-major [S*B,1,H,W]
@@ -205,16 +197,9 @@ def objective(
         return height_prior_loss(frames, boxes, outputs.K.repeat(S, 1, 1), outputs.height_prior)
 
     def consistency() -> torch.Tensor:
-        reverse = [outputs.pair(p.target, p.source) for p in outputs.pairs]
-        mask = _stack(outputs, "valid") & _stack(outputs, "consistent")
-        return motion_consistency_loss(
-            _stack(outputs, "T_2_to_1"),
-            residual,
-            _stack(outputs, "T_1_to_2"),
-            torch.cat([r.residual for r in reverse]),
-            _stack(outputs, "pixels"),
-            mask,
-        )
+        reverse_residual = torch.cat([outputs.pair(b, a).residual for a, b in outputs.pair_keys])
+        mask = f.valid & f.consistent
+        return motion_consistency_loss(f.T_2_to_1, residual, f.T_1_to_2, reverse_residual, f.pixels, mask)
 
     def regularization() -> torch.Tensor:
         return motion_regularization_loss(residual, D2, _frame_boxes(batch, targets), attract=options.csac_attract,
@@ -222,7 +207,7 @@ def objective(
 
     terms_fn = {
         "p": photometric,
-        "g": lambda: geometric_loss(computed, projected, valid),
+        "g": lambda: geometric_loss(f.computed_depth, f.projected_depth, valid),
         "s": lambda: smoothness_loss(1.0 / outputs.depths.flatten(0, 1), outputs.images.flatten(0, 1)),
         "h": height,
         "mr": regularization,

@@ -17,7 +17,9 @@ For a pair of frames (I1, I2) (I1 the source, I2 the target of the final inverse
 A snippet of S frames (target `S // 2`) gives by default the pairs (neighbour, target) and (target, neighbour)
 for every neighbour: both directions, as SC-SfMLearner. Every network runs once per call on all pairs stacked
 along the batch (DepthNet on all S frames; `ego` on every ordered pair that some pair needs, each used twice:
-as T_1_to_2 of one pair and T_2_to_1 of its reverse), then the results are cut back into pairs.
+as T_1_to_2 of one pair and T_2_to_1 of its reverse). The results stay stacked: `PipelineOutput.stacked` holds
+each field once for all P pairs, pair-major [P*B,...], and `PipelineOutput.pair(i1, i2)` gives one pair's view
+(`PairOutput`, slices of the stacked tensors).
 
 Ground-truth overrides (`overrides=` of `DacsacModel.forward`) replace a part with the truth so a chapter can
 isolate the others: `"depth"` [B,S,1,H,W] (strictly positive), `"pose"` [B,S,4,4] camera-to-world
@@ -29,7 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, fields
 
 import torch
 import torch.nn as nn
@@ -39,6 +41,7 @@ from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
 from dacsac_lite.nets import DepthNet, MotionNet
+from dacsac_lite.nets.motion import AttentionMaps
 from dacsac_lite.valuecheck import check_finite, internal
 
 OVERRIDE_KEYS = ("depth", "pose", "residual")
@@ -84,46 +87,73 @@ def oracle_overrides(batch: Mapping, keys: Sequence[str]) -> dict[str, torch.Ten
     return {k: batch[sources[k]] for k in keys}
 
 
-@dataclass
-class PairOutput:
-    """Every intermediate of one pair (I1 = frame `source`, I2 = frame `target`); tensors [B,...] on frame 2's grid."""
+@dataclass(frozen=True)
+class PairFields:
+    """The intermediates of pairs (I1, I2) on frame 2's grid: N = B for one pair, P*B for P pairs (pair-major)."""
+
+    T_1_to_2: torch.Tensor  # [N,4,4] stage-1 ego-motion, ego(I1, D1, I2, D2)
+    T_2_to_1: torch.Tensor  # [N,4,4] ego(I2, D2, I1, D1), used by the final inverse warp
+    ego_image: torch.Tensor  # [N,3,H,W] I_hat_ego_2 (Eq. 1), 0 in holes
+    ego_depth: torch.Tensor  # [N,1,H,W] D_hat_ego_2, 0 in holes
+    ego_valid: torch.Tensor  # [N,1,H,W] bool: some point of frame 1 landed here (not disoccluded)
+    residual: torch.Tensor  # [N,3,H,W] T_res on frame 2's grid (zero with the residual branch off)
+    warped_image: torch.Tensor  # [N,3,H,W] I_hat_tot_2 (Eq. 2)
+    valid: torch.Tensor  # [N,1,H,W] bool: the final warp lands in frame 1, in front of the camera
+    pixels: torch.Tensor  # [N,2,H,W] (u, v) in frame 1 of every pixel of frame 2
+    computed_depth: torch.Tensor  # [N,1,H,W] z of the moved points of frame 2 in camera 1
+    projected_depth: torch.Tensor  # [N,1,H,W] D1 sampled at `pixels`
+    inconsistency: torch.Tensor  # [N,1,H,W] D_diff = |computed - projected| / (computed + projected)
+    consistent: torch.Tensor  # [N,1,H,W] bool: D_diff < the model's inconsistency threshold
+
+
+@dataclass(frozen=True)
+class PairOutput(PairFields):
+    """One pair (I1 = frame `source`, I2 = frame `target`) of a `PipelineOutput`: its fields [B,...] are views of the
+    pair's rows of the stacked tensors (no copies; frozen, since a field set here would not reach the stack)."""
 
     source: int
     target: int
-    T_1_to_2: torch.Tensor  # [B,4,4] stage-1 ego-motion, ego(I1, D1, I2, D2)
-    T_2_to_1: torch.Tensor  # [B,4,4] ego(I2, D2, I1, D1), used by the final inverse warp
-    ego_image: torch.Tensor  # [B,3,H,W] I_hat_ego_2 (Eq. 1), 0 in holes
-    ego_depth: torch.Tensor  # [B,1,H,W] D_hat_ego_2, 0 in holes
-    ego_valid: torch.Tensor  # [B,1,H,W] bool: some point of frame 1 landed here (not disoccluded)
-    residual: torch.Tensor  # [B,3,H,W] T_res on frame 2's grid (zero with the residual branch off)
-    warped_image: torch.Tensor  # [B,3,H,W] I_hat_tot_2 (Eq. 2)
-    valid: torch.Tensor  # [B,1,H,W] bool: the final warp lands in frame 1, in front of the camera
-    pixels: torch.Tensor  # [B,2,H,W] (u, v) in frame 1 of every pixel of frame 2
-    computed_depth: torch.Tensor  # [B,1,H,W] z of the moved points of frame 2 in camera 1
-    projected_depth: torch.Tensor  # [B,1,H,W] D1 sampled at `pixels`
-    inconsistency: torch.Tensor  # [B,1,H,W] D_diff = |computed - projected| / (computed + projected)
-    consistent: torch.Tensor  # [B,1,H,W] bool: D_diff < the model's inconsistency threshold
-    attention: dict[str, dict[str, torch.Tensor]] = field(default_factory=dict)
-    # DAM maps [B,1,h,w] by encoder block: "ego" of the call ego(I1, D1, I2, D2), "res" of stage 2
+    attention: dict[str, AttentionMaps]
+    # DAM maps [B,1,h,w] by encoder block: "ego" of the call ego(I1, D1, I2, D2), "res" of stage 2 ({} if not run)
 
 
 @dataclass
 class PipelineOutput:
-    """One forward pass over a snippet: depths of every frame and the pairs, in the order computed."""
+    """One forward pass over a snippet: depths of every frame, and every field of the P pairs stored once.
+
+    `stacked` holds the fields of all pairs pair-major along the batch, [P*B,...]: pair i (`pair_keys[i]`) is
+    rows `i*B:(i+1)*B`, the layout the objective takes its losses over; `attention` its DAM maps likewise.
+    `pair(source, target)` and `pairs` give `PairOutput` views of those rows.
+    """
 
     images: torch.Tensor  # [B,S,3,H,W]
     depths: torch.Tensor  # [B,S,1,H,W]
     K: torch.Tensor  # [B,3,3]
-    pairs: list[PairOutput]
+    pair_keys: list[Pair]  # (source, target) of the P pairs, in the order computed
+    stacked: PairFields  # N = P*B
+    attention: dict[str, AttentionMaps]  # {"ego": {block: [P*B,1,h,w]}, "res": {...}}, {} for a mode not run
     residual_enabled: bool
     height_prior: torch.Tensor  # scalar, the model's object height prior (L_h)
 
+    @property
+    def pairs(self) -> list[PairOutput]:
+        """Views of the P pairs, in the order computed."""
+        return [self._view(i) for i in range(len(self.pair_keys))]
+
     def pair(self, source: int, target: int) -> PairOutput:
-        """The pair with I1 = frame `source` and I2 = frame `target`."""
-        for p in self.pairs:
-            if (p.source, p.target) == (source, target):
-                return p
-        raise KeyError(f"no pair ({source}, {target}); computed: {[(p.source, p.target) for p in self.pairs]}")
+        """The view of the pair with I1 = frame `source` and I2 = frame `target`."""
+        if (source, target) not in self.pair_keys:
+            raise KeyError(f"no pair ({source}, {target}); computed: {self.pair_keys}")
+        return self._view(self.pair_keys.index((source, target)))
+
+    def _view(self, i: int) -> PairOutput:
+        """Pair i: rows i*B:(i+1)*B of every stacked tensor and map (slices, no copies)."""
+        B = self.images.shape[0]
+        rows = slice(i * B, (i + 1) * B)
+        tensors = {f.name: getattr(self.stacked, f.name)[rows] for f in fields(PairFields)}
+        attention = {mode: {block: m[rows] for block, m in maps.items()} for mode, maps in self.attention.items()}
+        source, target = self.pair_keys[i]
+        return PairOutput(**tensors, source=source, target=target, attention=attention)
 
 
 def _check_batch(batch: Mapping) -> tuple[int, int, int, int]:
@@ -165,10 +195,10 @@ def _frames(x: torch.Tensor, index: list[int]) -> torch.Tensor:
     return torch.cat([x[:, i] for i in index])
 
 
-def _split_maps(maps: dict[str, torch.Tensor], n: int) -> list[dict[str, torch.Tensor]]:
-    """Attention maps stacked over n groups along the batch -> n dicts."""
-    parts = {name: m.chunk(n) for name, m in maps.items()}
-    return [{name: parts[name][i] for name in maps} for i in range(n)]
+def _regroup(maps: AttentionMaps, calls: list[Pair], pairs: list[Pair]) -> AttentionMaps:
+    """Maps stacked over the `calls` along the batch [len(calls)*B,...] -> stacked over `pairs` [len(pairs)*B,...]."""
+    order = [calls.index(p) for p in pairs]
+    return {name: torch.cat([m.chunk(len(calls))[i] for i in order]) for name, m in maps.items()}
 
 
 def inverse_consistent_poses(vectors: Mapping[Pair, torch.Tensor]) -> dict[Pair, torch.Tensor]:
@@ -302,28 +332,23 @@ class DacsacModel(nn.Module):
         inconsistency = geometric_inconsistency(final.computed_depth, final.projected_depth)
         consistent = inconsistency_mask(inconsistency, self.inconsistency_threshold)
 
-        fields = {
-            "T_1_to_2": T_12,
-            "T_2_to_1": T_21,
-            "ego_image": ego.image,
-            "ego_depth": ego.depth,
-            "ego_valid": ego.valid,
-            "residual": residual,
-            "warped_image": final.image,
-            "valid": final.valid,
-            "pixels": final.pixels,
-            "computed_depth": final.computed_depth,
-            "projected_depth": final.projected_depth,
-            "inconsistency": inconsistency,
-            "consistent": consistent,
-        }
-        chunks = {name: x.chunk(P) for name, x in fields.items()}
-        outputs = []
-        for i, (a, b) in enumerate(pairs):
-            attention = {"ego": ego_maps[(a, b)], "res": res_maps[i] if res_maps else {}}
-            per_pair = {name: c[i] for name, c in chunks.items()}
-            outputs.append(PairOutput(source=a, target=b, attention=attention, **per_pair))
-        return PipelineOutput(images, depths, K, outputs, residual_enabled, self.height_prior)
+        stacked = PairFields(
+            T_1_to_2=T_12,
+            T_2_to_1=T_21,
+            ego_image=ego.image,
+            ego_depth=ego.depth,
+            ego_valid=ego.valid,
+            residual=residual,
+            warped_image=final.image,
+            valid=final.valid,
+            pixels=final.pixels,
+            computed_depth=final.computed_depth,
+            projected_depth=final.projected_depth,
+            inconsistency=inconsistency,
+            consistent=consistent,
+        )
+        attention = {"ego": ego_maps, "res": res_maps}
+        return PipelineOutput(images, depths, K, pairs, stacked, attention, residual_enabled, self.height_prior)
 
     def _depths(self, images: torch.Tensor, override: torch.Tensor | None) -> torch.Tensor:
         """DepthNet on all B*S frames at once, or the override -> [B,S,1,H,W]."""
@@ -337,18 +362,19 @@ class DacsacModel(nn.Module):
 
     def _poses(
         self, images: torch.Tensor, depths: torch.Tensor, pairs: list[Pair], override: torch.Tensor | None
-    ) -> tuple[dict[Pair, torch.Tensor], dict[Pair, dict[str, torch.Tensor]]]:
-        """T_a_to_b [B,4,4] for every ordered pair (a, b) the pairs need, and the ego DAM maps of each call."""
+    ) -> tuple[dict[Pair, torch.Tensor], AttentionMaps]:
+        """T_a_to_b [B,4,4] for every ordered pair (a, b) the pairs need, and the ego DAM maps of the calls
+        ego(I1, D1, I2, D2) of the pairs, stacked [P*B,1,h,w] ({} for a pose override)."""
         B, S = images.shape[:2]
         ordered = list(dict.fromkeys([p for a, b in pairs for p in ((a, b), (b, a))]))
         if override is not None:
             _check_override("pose", override, (B, S, 4, 4))
-            return {(a, b): invert_pose(override[:, b]) @ override[:, a] for a, b in ordered}, {p: {} for p in ordered}
+            return {(a, b): invert_pose(override[:, b]) @ override[:, a] for a, b in ordered}, {}
         a_idx, b_idx = [a for a, _ in ordered], [b for _, b in ordered]
         I_a, D_a = _frames(images, a_idx), _frames(depths, a_idx)
-        vectors = self.motion_net.ego_vector(I_a, D_a, _frames(images, b_idx), _frames(depths, b_idx))
-        maps = _split_maps(self.motion_net.attention_maps("ego"), len(ordered))
-        return self._ego_poses(dict(zip(ordered, vectors.chunk(len(ordered))))), dict(zip(ordered, maps))
+        vectors, maps = self.motion_net.ego_vector(I_a, D_a, _frames(images, b_idx), _frames(depths, b_idx),
+                                                   with_attention=True)
+        return self._ego_poses(dict(zip(ordered, vectors.chunk(len(ordered))))), _regroup(maps, ordered, pairs)
 
     def _ego_poses(self, vectors: dict[Pair, torch.Tensor]) -> dict[Pair, torch.Tensor]:
         """{(a, b): [B,6] ego vector} holding both orders of each pair -> {(a, b): T_a_to_b [B,4,4]}."""
@@ -380,8 +406,9 @@ class DacsacModel(nn.Module):
         enabled: bool,
         overrides: dict,
         B: int,
-    ) -> tuple[torch.Tensor, list[dict[str, torch.Tensor]]]:
-        """Stage 2: T_res [P*B,3,H,W] from (I_hat_ego, D_hat_ego, I2, D2), zero when off, or the override."""
+    ) -> tuple[torch.Tensor, AttentionMaps]:
+        """Stage 2: T_res [P*B,3,H,W] from (I_hat_ego, D_hat_ego, I2, D2), zero when off, or the override;
+        and the res DAM maps of the call [P*B,1,h,w] ({} when the network did not run)."""
         H, W = I2.shape[-2:]
         if "residual" in overrides:
             if not enabled:
@@ -392,8 +419,7 @@ class DacsacModel(nn.Module):
                 raise ValueError(f"the residual override has no field for pairs {missing}")
             for p in pairs:
                 _check_override(f"residual[{p}]", given[p], (B, 3, H, W))
-            return torch.cat([given[p] for p in pairs]), []
+            return torch.cat([given[p] for p in pairs]), {}
         if not enabled:
-            return I2.new_zeros(I2.shape[0], 3, H, W), []
-        residual = self.motion_net.residual(ego_image, ego_depth, I2, D2)
-        return residual, _split_maps(self.motion_net.attention_maps("res"), len(pairs))
+            return I2.new_zeros(I2.shape[0], 3, H, W), {}
+        return self.motion_net.residual(ego_image, ego_depth, I2, D2, with_attention=True)

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from module_state import public_state
 
 from dacsac_lite.nets.dam import DAM, attention_mass, attention_pool
 
@@ -19,18 +20,28 @@ def test_identity_at_initialisation():
     dam = DAM(16)
     x = torch.randn(2, 16, 5, 7)
     for mode in ("ego", "res"):
-        assert torch.equal(dam(x, mode), x)
+        assert torch.equal(dam(x, mode)[0], x)
 
 
 def test_attention_is_a_softmax_over_positions():
     torch.manual_seed(0)
     dam = DAM(8)
     x = torch.randn(3, 8, 4, 6)
-    dam(x, "res")
-    a = dam.attention["res"]
+    _, a = dam(x, "res")
     assert a.shape == (3, 1, 4, 6)
     assert (a > 0).all()
     torch.testing.assert_close(a.sum(dim=(1, 2, 3)), torch.ones(3))
+
+
+def test_the_map_is_returned_detached_and_no_state_is_kept():
+    torch.manual_seed(0)
+    dam = DAM(8)
+    before = public_state(dam)
+    x = torch.randn(2, 8, 4, 6, requires_grad=True)
+    out, attention = dam(x, "ego")
+    assert out.requires_grad and not attention.requires_grad
+    torch.testing.assert_close(attention, dam.blocks["ego"].spatial_attention(x))
+    assert public_state(dam) == before  # the call wrote nothing on the module
 
 
 def test_attention_pool_by_hand():
@@ -65,8 +76,9 @@ def test_context_block_matches_a_hand_computation():
     z = torch.relu(z * norm.weight.view(1, -1, 1) + norm.bias.view(1, -1, 1))
     expected = x + conv1x1(conv_2, z).reshape(2, c, 1, 1)
     with torch.no_grad():
-        torch.testing.assert_close(dam(x, "ego"), expected, rtol=1e-5, atol=1e-5)
-        torch.testing.assert_close(dam.attention["ego"], a.reshape(2, 1, h, w), rtol=1e-5, atol=1e-6)
+        out, attention = dam(x, "ego")
+        torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(attention, a.reshape(2, 1, h, w), rtol=1e-5, atol=1e-6)
 
 
 def test_one_step_leaves_the_identity_and_only_the_active_block_learns():
@@ -75,14 +87,14 @@ def test_one_step_leaves_the_identity_and_only_the_active_block_learns():
     x = torch.randn(2, 8, 4, 4)
     res_before = {k: v.clone() for k, v in dam.blocks["res"].state_dict().items()}
     opt = torch.optim.SGD(dam.parameters(), lr=0.1)
-    loss = (dam(x, "ego") - (x + 1.0)).pow(2).mean()  # needs a constant shift: the identity cannot do it
+    loss = (dam(x, "ego")[0] - (x + 1.0)).pow(2).mean()  # needs a constant shift: the identity cannot do it
     loss.backward()
     assert all(p.grad is None for p in dam.blocks["res"].parameters())
     assert dam.blocks["ego"].transform[-1].weight.grad.abs().sum() > 0
     opt.step()
     with torch.no_grad():
-        assert not torch.allclose(dam(x, "ego"), x)
-        assert torch.equal(dam(x, "res"), x)
+        assert not torch.allclose(dam(x, "ego")[0], x)
+        assert torch.equal(dam(x, "res")[0], x)
     for k, v in dam.blocks["res"].state_dict().items():
         assert torch.equal(v, res_before[k]), k
 
@@ -92,13 +104,13 @@ def test_modes_use_different_parameters():
     dam = DAM(8)
     _randomise_last_convs(dam)
     x = torch.randn(1, 8, 4, 4)
-    dam(x, "res").sum().backward()
+    dam(x, "res")[0].sum().backward()
     ego_grads = [p.grad for p in dam.blocks["ego"].parameters()]
     res_grads = [p.grad for p in dam.blocks["res"].parameters()]
     assert all(g is None for g in ego_grads)
     assert all(g is not None and g.abs().sum() > 0 for g in res_grads)
     with torch.no_grad():
-        assert not torch.allclose(dam(x, "ego"), dam(x, "res"))
+        assert not torch.allclose(dam(x, "ego")[0], dam(x, "res")[0])
 
 
 def test_bad_inputs():

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from module_state import public_state
 
 from dacsac_lite.nets import MotionNet, count_parameters
 from dacsac_lite.nets.motion import normalize_motion_input, safe_inverse_depth
@@ -115,23 +116,26 @@ def test_variants_build_and_run(dam_position, n_dams, shared):
     assert (net.res_encoder is None) == shared
     inputs = _inputs(B=1, h=50, w=70)  # not divisible by 32
     with torch.no_grad():
-        T, field = net.ego(*inputs), net.residual(*inputs)
+        T, (field, maps) = net.ego(*inputs), net.residual(*inputs, with_attention=True)
     assert T.shape == (1, 4, 4) and field.shape == (1, 3, 50, 70)
     assert torch.isfinite(field).all()
-    assert set(net.attention_maps("res")) == {k.replace("_", ".") for k in net.dams}
+    assert set(maps) == {k.replace("_", ".") for k in net.dams}
 
 
-def test_attention_maps_have_the_feature_sizes():
+def test_attention_maps_are_returned_with_the_feature_sizes():
+    torch.manual_seed(0)
     net = MotionNet("lite")
+    _randomise_dam_last_convs(net)
+    state = public_state(net)
     with torch.no_grad():
-        net.ego(*_inputs())
-    maps = net.attention_maps("ego")
-    assert {k: tuple(v.shape) for k, v in maps.items()} == {
-        "layer2.1": (2, 1, 6, 8),
-        "layer3.1": (2, 1, 3, 4),
-        "layer4.1": (2, 1, 2, 2),
-    }
-    assert net.attention_maps("res") == {}
+        vector, ego_maps = net.ego_vector(*_inputs(), with_attention=True)
+        field, res_maps = net.residual(*_inputs(), with_attention=True)
+        assert torch.equal(vector, net.ego_vector(*_inputs())) and torch.equal(field, net.residual(*_inputs()))
+    sizes = {"layer2.1": (2, 1, 6, 8), "layer3.1": (2, 1, 3, 4), "layer4.1": (2, 1, 2, 2)}
+    for maps in (ego_maps, res_maps):
+        assert {k: tuple(v.shape) for k, v in maps.items()} == sizes
+    assert not torch.allclose(ego_maps["layer4.1"], res_maps["layer4.1"])  # each mode's own block
+    assert public_state(net) == state  # the calls kept nothing on the modules
 
 
 def test_bad_inputs():

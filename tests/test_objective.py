@@ -1,5 +1,7 @@
 """Tests of dacsac_lite.objective: the options inside the losses against hand values, and the weight ramp."""
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -54,7 +56,7 @@ def test_translation_normalisation_of_the_sparsity_term(street):
     pair = out.pair(1, 0)
     field = torch.zeros_like(pair.residual)
     field[:, 2, 10:20, 30:60] = 0.5
-    pair.residual = field
+    out = dataclasses.replace(out, stacked=dataclasses.replace(out.stacked, residual=field))  # one pair: P*B = B
     total = pair.T_2_to_1[:, :3, 3, None, None] + field
     rms = (3 * total.square().mean()).sqrt()
     _, terms = objective(out, batch, {"mp": 1.0}, LossOptions(motion_normalization="translation"))

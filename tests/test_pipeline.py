@@ -1,5 +1,7 @@
 """Tests of dacsac_lite.pipeline: shapes, the rigid special case, gradients, and the losses at the synthetic truth."""
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -11,6 +13,7 @@ from dacsac_lite.csac import csac_loss
 from dacsac_lite.pipeline import (
     CSAC_SEED,
     DacsacModel,
+    PairFields,
     default_pairs,
     evaluating,
     gt_residual_overrides,
@@ -110,6 +113,46 @@ def test_output_shapes(model):
                 assert torch.allclose(m.sum(dim=(2, 3)), torch.ones(B, 1), atol=1e-4)  # softmax over positions
     # each ordered ego call is used twice: T_2_to_1 of (a, b) is T_1_to_2 of (b, a)
     assert torch.equal(out.pair(0, 1).T_2_to_1, out.pair(1, 0).T_1_to_2)
+
+
+def test_pairs_are_views_of_the_stacked_fields(model):
+    B, S = 2, 3
+    out = model(_random_batch(B, S))
+    P = len(out.pair_keys)
+    assert out.pair_keys == default_pairs(S)
+    for f in dataclasses.fields(PairFields):
+        stacked = getattr(out.stacked, f.name)
+        assert stacked.shape[0] == P * B, f.name  # pair-major: pair i is rows i*B:(i+1)*B
+        for i, p in enumerate(out.pairs):
+            view = getattr(p, f.name)
+            assert view.untyped_storage().data_ptr() == stacked.untyped_storage().data_ptr(), f.name  # no copy
+            assert torch.equal(view, stacked[i * B:(i + 1) * B])
+    p = out.pair(2, 1)
+    for mode in ("ego", "res"):
+        for block, m in out.attention[mode].items():
+            assert m.shape[0] == P * B
+            assert p.attention[mode][block].untyped_storage().data_ptr() == m.untyped_storage().data_ptr()
+            assert torch.equal(p.attention[mode][block], m[2 * B:3 * B])
+    with pytest.raises(dataclasses.FrozenInstanceError):  # a field set on a view would not reach the objective
+        p.residual = torch.zeros_like(p.residual)
+    with pytest.raises(KeyError, match="no pair"):
+        out.pair(0, 2)
+
+
+def test_the_attention_maps_are_those_of_each_call(model):
+    batch, pairs = _random_batch(), [(2, 1), (0, 1)]  # the ego calls (2,1), (1,2), (0,1), (1,0): not in pair order
+    with evaluating(model), torch.no_grad():  # eval: BatchNorm treats every sample alone
+        out = model(batch, pairs=pairs)
+        for a, b in pairs:
+            p = out.pair(a, b)
+            I1, D1, I2, D2 = out.images[:, a], out.depths[:, a], out.images[:, b], out.depths[:, b]
+            _, ego = model.motion_net.ego_vector(I1, D1, I2, D2, with_attention=True)
+            _, res = model.motion_net.residual(p.ego_image, p.ego_depth, I2, D2, with_attention=True)
+            for mode, maps in (("ego", ego), ("res", res)):
+                assert set(p.attention[mode]) == set(maps) == {"layer2.1", "layer3.1", "layer4.1"}
+                for block, m in maps.items():
+                    torch.testing.assert_close(p.attention[mode][block], m, rtol=1e-4, atol=1e-6)
+        assert model(batch, overrides={"pose": torch.eye(4).repeat(2, 3, 1, 1)}).attention["ego"] == {}
 
 
 def test_residual_off_is_the_rigid_inverse_warp(model, monkeypatch):

@@ -11,7 +11,8 @@ MotionNet extracts different features for its two decoders. One context block:
 4. fusion: the transformed context is added to the feature at every position.
 
 The last transform conv starts at zero (GCNet's `last_zero_init`), so DAM starts as the identity.
-The attention map of the last call of each mode is kept in `self.attention[mode]` (detached) for pictures.
+`DAM.forward` returns the attention map of the call with its output (detached, for pictures); a DAM keeps no
+state between calls.
 """
 
 from __future__ import annotations
@@ -75,16 +76,14 @@ class DAM(nn.Module):
         super().__init__()
         self.channels = channels
         self.blocks = nn.ModuleDict({mode: ContextBlock(channels, reduction) for mode in MODES})
-        self.attention: dict[str, torch.Tensor] = {}
 
-    def forward(self, x: torch.Tensor, mode: str) -> torch.Tensor:
-        """x [B,c,h,w] -> [B,c,h,w] through the context block of `mode` ("ego" or "res")."""
+    def forward(self, x: torch.Tensor, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """x [B,c,h,w] -> (out [B,c,h,w], attention [B,1,h,w] detached) through the block of `mode` ("ego" or "res")."""
         check_mode(mode)
         if x.dim() != 4 or x.shape[1] != self.channels:
             raise ValueError(f"DAM({self.channels}) needs [B,{self.channels},h,w], got {list(x.shape)}")
         out, attention = self.blocks[mode](x)
-        self.attention[mode] = attention.detach()
-        return out
+        return out, attention.detach()
 
 
 def attention_mass(attention: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

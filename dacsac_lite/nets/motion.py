@@ -48,6 +48,8 @@ OUTPUT_SCALE = 0.01
 FIELD_INIT_SCALE = 0.01
 REFINE_MIN_CHANNELS = 4  # Gordon et al. 2019: each refinement tower has max(4, feature channels) channels
 
+AttentionMaps = dict[str, torch.Tensor]  # DAM attention maps [B,1,h,w] of one call, by encoder block ("layer4.1", ...)
+
 
 def check_depth_input(name: str, depth: torch.Tensor, like: torch.Tensor) -> None:
     """Depth must be [B,1,H,W] like the image, finite and >= 0 (0 = unknown, e.g. a forward-warp hole; values: when `check_values()`)."""
@@ -166,6 +168,8 @@ class MotionNet(nn.Module):
     `residual_scale`: the factor of the residual field's output (`raw * residual_scale * d_mean`), 0.01 as
     the ego translation by default. `refine_channels`: the least width of the residual decoder's refinement
     towers (Gordon et al.: `max(4, feature channels)`; wider lets the fine blocks draw sharp object edges).
+    `ego_vector` and `residual` with `with_attention=True` also return the DAM maps of their call (no state is
+    kept between calls).
     """
 
     def __init__(
@@ -202,34 +206,46 @@ class MotionNet(nn.Module):
         self.ego_decoder = EgoDecoder(channels[-1], mult)
         self.residual_decoder = ResidualDecoder(8, channels, refine_channels)
 
-    def encode(self, x: torch.Tensor, mode: str) -> list[torch.Tensor]:
-        """M_omega in `mode`: normalised input [B,8,H,W] -> [x, f0 (1/2), .., f4 (1/32)], DAM(mode) applied."""
+    def encode(self, x: torch.Tensor, mode: str) -> tuple[list[torch.Tensor], AttentionMaps]:
+        """M_omega in `mode`: normalised input [B,8,H,W] -> ([x, f0 (1/2), .., f4 (1/32)], DAM(mode) maps)."""
         check_mode(mode)
         encoder = self.encoder if (mode == "ego" or self.res_encoder is None) else self.res_encoder
+        maps: AttentionMaps = {}
 
         def apply_dam(name: str, h: torch.Tensor) -> torch.Tensor:
             key = name.replace(".", "_")
-            return self.dams[key](h, mode) if key in self.dams else h
+            if key not in self.dams:
+                return h
+            h, maps[name] = self.dams[key](h, mode)
+            return h
 
-        return [x] + encoder(x, block_hook=apply_dam)
+        return [x] + encoder(x, block_hook=apply_dam), maps
 
-    def ego_vector(self, I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor) -> torch.Tensor:
-        """Ego-motion 6-vector [tx,ty,tz,rx,ry,rz] [B,6] of camera a -> b (translation in depth units)."""
+    def ego_vector(
+        self, I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor, with_attention: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, AttentionMaps]:
+        """Ego-motion 6-vector [tx,ty,tz,rx,ry,rz] [B,6] of camera a -> b (translation in depth units).
+
+        `with_attention`: (vector, the "ego" DAM maps of the call).
+        """
         x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
-        raw = self.ego_decoder(self.encode(x, "ego")[-1]) * OUTPUT_SCALE
-        return torch.cat([raw[:, :3] * d_mean.view(-1, 1), raw[:, 3:]], dim=1)
+        features, maps = self.encode(x, "ego")
+        raw = self.ego_decoder(features[-1]) * OUTPUT_SCALE
+        vector = torch.cat([raw[:, :3] * d_mean.view(-1, 1), raw[:, 3:]], dim=1)
+        return (vector, maps) if with_attention else vector
 
     def ego(self, I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor) -> torch.Tensor:
         """T_a_to_b [B,4,4] (`X_b = T X_a`) from images [B,3,H,W] and depths [B,1,H,W] (§3.1, stage 1)."""
         return pose_vec2mat(self.ego_vector(I_a, D_a, I_b, D_b))
 
-    def residual(self, I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor) -> torch.Tensor:
-        """Residual translation field T^res [B,3,H,W] on the pixel grid of the inputs (§3.1, stage 2)."""
-        x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
-        raw = self.residual_decoder(self.encode(x, "res"))
-        return raw * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
+    def residual(
+        self, I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor, with_attention: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, AttentionMaps]:
+        """Residual translation field T^res [B,3,H,W] on the pixel grid of the inputs (§3.1, stage 2).
 
-    def attention_maps(self, mode: str) -> dict[str, torch.Tensor]:
-        """DAM attention maps [B,1,h,w] of the last call in `mode`, by encoder block name ("layer4.1", ...)."""
-        check_mode(mode)
-        return {key.replace("_", "."): dam.attention[mode] for key, dam in self.dams.items() if mode in dam.attention}
+        `with_attention`: (field, the "res" DAM maps of the call).
+        """
+        x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
+        features, maps = self.encode(x, "res")
+        field = self.residual_decoder(features) * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
+        return (field, maps) if with_attention else field
