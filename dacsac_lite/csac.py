@@ -55,6 +55,7 @@ from dacsac_lite.csac_kernels import (
     set_blocks,
     vector_index,
 )
+from dacsac_lite.shapes import check_shape
 
 EPS = 1e-3  # scene units: lower bound of |v_h| per axis (Eq. 3) and of |v_bar| (Eq. 5)
 DEFAULT_NUM_HYPOTHESES = 32  # hypotheses per set, chosen from the measurement in benchmarks/bench_csac.py
@@ -109,6 +110,12 @@ def contrastive_penalty(
     v [...,3] (differentiable), refined_magnitude [...] `|v_bar|` of each vector's set (detached here, clamped
     to at least `eps` in the denominator), is_fg [...] bool or one bool (both broadcast against `v[..., 0]`)
     -> [...].
+
+    >>> v = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 0.5], [0.0, 0.0, 2.0]])  # |v| = 1, 0.5, 2 against |v_bar| = 1
+    >>> contrastive_penalty(v, torch.tensor(1.0), is_fg=True, alpha=30.0, beta=0.2)  # fg: the slower one pays
+    tensor([0.0025, 0.9999, 0.0025])
+    >>> contrastive_penalty(v, torch.tensor(1.0), is_fg=False, alpha=30.0, beta=0.2)  # bg: the faster one pays
+    tensor([0.0025, 0.0025, 1.0000])
     """
     m, m_bar = magnitude(v), refined_magnitude.detach()
     gap = torch.where(torch.as_tensor(is_fg, device=m.device), m_bar - m, m - m_bar) / m_bar.clamp_min(eps)
@@ -141,11 +148,10 @@ class CSACResult:
 def _check_inputs(
     residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], num_hypotheses: int | None
 ) -> None:
-    if not isinstance(residual, torch.Tensor) or residual.dim() != 4 or residual.shape[1] != 3:
-        raise ValueError(f"residual must be a tensor [B,3,H,W], got {getattr(residual, 'shape', type(residual))}")
-    B, _, H, W = residual.shape
-    if not isinstance(depth, torch.Tensor) or tuple(depth.shape) != (B, 1, H, W):
-        raise ValueError(f"depth must be a tensor [{B},1,{H},{W}], got {getattr(depth, 'shape', type(depth))}")
+    """residual [B,3,H,W] and depth [B,1,H,W], finite floats; boxes a list of B; num_hypotheses None or >= 1."""
+    dims = check_shape(residual, "B,3,H,W", "residual")
+    check_shape(depth, "B,1,H,W", "depth", dims)
+    B = dims["B"]
     if not residual.is_floating_point() or not depth.is_floating_point():
         raise ValueError("residual and depth must be floating-point tensors")
     for name, x in (("residual", residual), ("depth", depth)):
@@ -192,6 +198,18 @@ def algorithm1(
     `[2K, num_hypotheses]` for the K boxes (row k: fg set of box k, row K + k: its bg set), the table
     `csac_loss` draws, so that with the same generator both take the same hypotheses. (One difference: with
     no box pixel in the batch the loss 0 is not attached to `residual`.)
+
+    >>> depth = torch.full((1, 1, 4, 4), 10.0)
+    >>> depth[..., 1:3, 1:3] = 2.0  # a near object in the middle of the box
+    >>> field = torch.zeros(1, 3, 4, 4)
+    >>> field[:, 2, 1:3, 1:3] = 1.0  # it moves 1 along z, the background does not
+    >>> result = algorithm1(field, depth, [torch.tensor([[0.0, 0.0, 4.0, 4.0]])], num_hypotheses=None)
+    >>> result.fg_count, result.bg_count  # Otsu's split on depth
+    (tensor([4]), tensor([12]))
+    >>> result.fg_motion, result.bg_motion
+    (tensor([[0., 0., 1.]]), tensor([[0., 0., 0.]]))
+    >>> round(float(result.loss), 4)  # every vector at its set's refined motion: 1 - sigmoid(alpha beta) each
+    0.0025
     """
     _check_inputs(residual, depth, boxes, num_hypotheses)
     B, _, H, W = residual.shape
@@ -272,6 +290,14 @@ def csac_loss(
     time (memory, not the result). The hypothesis search runs without gradient; `loss` is differentiable in
     `residual` (not in depth: Otsu's split is a hard decision), and is 0 but attached to `residual` when no
     box has a pixel. Equal to `algorithm1` with the same arguments (and generator state).
+
+    >>> depth = torch.full((1, 1, 4, 4), 10.0)
+    >>> depth[..., 1:3, 1:3] = 2.0
+    >>> field = torch.zeros(1, 3, 4, 4)
+    >>> field[:, 2, 1:3, 1:3] = 1.0  # the example of `algorithm1`, the same result
+    >>> result = csac_loss(field, depth, [torch.tensor([[0.0, 0.0, 4.0, 4.0]])], num_hypotheses=None)
+    >>> result.fg_motion, result.bg_motion, round(float(result.loss), 4)
+    (tensor([[0., 0., 1.]]), tensor([[0., 0., 0.]]), 0.0025)
     """
     _check_inputs(residual, depth, boxes, num_hypotheses)
     B, _, H, W = residual.shape
@@ -326,6 +352,17 @@ def motion_segmentation(
     `min_motion` > 0 (needs the `boxes` given to `csac_loss`): only pixels inside a box whose refined fg motion
     has at least that magnitude count, so a box whose field shows no motion yields no moving pixel (with a zero
     field every pixel is an inlier of the zero hypothesis).
+
+    >>> depth = torch.full((1, 1, 4, 4), 10.0)
+    >>> depth[..., 1:3, 1:3] = 2.0
+    >>> field = torch.zeros(1, 3, 4, 4)
+    >>> field[:, 2, 1:3, 1:3] = 1.0  # the moving object of the `algorithm1` example
+    >>> boxes = [torch.tensor([[0.0, 0.0, 4.0, 4.0]])]
+    >>> result = csac_loss(field, depth, boxes, num_hypotheses=None)
+    >>> motion_segmentation(result)[0, 0].int().tolist()  # the inliers of the fg motion (0, 0, 1)
+    [[0, 0, 0, 0], [0, 1, 1, 0], [0, 1, 1, 0], [0, 0, 0, 0]]
+    >>> bool(motion_segmentation(result, min_motion=2.0, boxes=boxes).any())  # the box moves 1 < 2: nothing
+    False
     """
     seg = result.inlier_map > threshold
     if min_motion <= 0:

@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import torch
 
+from dacsac_lite.shapes import check_shape
+
 # sigmoid arguments are clamped to +-SIGMOID_LIMIT: beyond it the float32 sigmoid is 0 or 1 to within 2e-35,
 # and CPU kernels take a slow overflow path for |z| > ~88
 SIGMOID_LIMIT = 80.0
@@ -103,12 +105,10 @@ def checked_boxes(boxes: list[torch.Tensor]) -> list[torch.Tensor]:
     """
     checked = []
     for b, bx in enumerate(boxes):
-        if not isinstance(bx, torch.Tensor):
-            raise TypeError(f"boxes[{b}] must be a torch.Tensor [N,4], got {type(bx).__name__}")
+        if isinstance(bx, torch.Tensor) and bx.numel() == 0:
+            bx = bx.reshape(0, 4)  # no box, whatever the shape (e.g. `torch.zeros(0)`)
+        check_shape(bx, "N,4", f"boxes[{b}]")
         bx = bx.detach().to("cpu", torch.float64)
-        bx = bx.reshape(0, 4) if bx.numel() == 0 else bx
-        if bx.dim() != 2 or bx.shape[1] != 4:
-            raise ValueError(f"boxes[{b}] must have shape [N,4] (x1, y1, x2, y2), got {list(bx.shape)}")
         if not torch.isfinite(bx).all():
             raise ValueError(f"boxes[{b}] contains NaN or inf")
         bad = (bx[:, 2] < bx[:, 0]) | (bx[:, 3] < bx[:, 1])

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from kornia.geometry.depth import depth_to_3d
 
+from dacsac_lite.shapes import Dims, check_shape
 from dacsac_lite.valuecheck import check_finite, check_values
 
 _Z_MIN = 1e-3  # points nearer than this to the camera plane are invalid (metres / scene units)
@@ -28,27 +29,24 @@ _Z_MIN = 1e-3  # points nearer than this to the camera plane are invalid (metres
 # ----------------------------------------------------------------------------------------------
 
 
-def _check_shape(name: str, x: torch.Tensor, shape: tuple) -> None:
-    """Raise ValueError unless `x` has `len(shape)` dims and matches every non-None size."""
-    if not isinstance(x, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-    ok = x.dim() == len(shape) and all(s is None or s == d for s, d in zip(shape, x.shape))
-    if not ok:
-        want = "[" + ",".join("*" if s is None else str(s) for s in shape) + "]"
-        raise ValueError(f"{name} must have shape {want}, got {list(x.shape)}")
-
-
-def _check_depth(name: str, depth: torch.Tensor) -> None:
-    """Depth must be [B,1,H,W], finite and strictly positive (values: when `check_values()`)."""
-    _check_shape(name, depth, (None, 1, None, None))
+def _check_depth(name: str, depth: torch.Tensor, dims: Dims | None = None) -> None:
+    """Depth must be [B,1,H,W] (sizes of `dims`), finite and strictly positive (values: when `check_values()`)."""
+    check_shape(depth, "B,1,H,W", name, dims)
     check_finite(name, depth)
     if check_values() and (depth <= 0).any():
         raise ValueError(f"{name} must be strictly positive (min {depth.min().item():.3g})")
 
 
 def check_intrinsics(K: torch.Tensor, batch: int) -> None:
-    """K must be [B,3,3], finite, with non-zero focal lengths (invertible; values: when `check_values()`)."""
-    _check_shape("K", K, (batch, 3, 3))
+    """K must be [batch,3,3], finite, with non-zero focal lengths (invertible; values: when `check_values()`).
+
+    >>> check_intrinsics(torch.eye(3)[None], batch=1)  # a valid K passes silently
+    >>> check_intrinsics(torch.eye(3), batch=1)
+    Traceback (most recent call last):
+    ...
+    ValueError: K must have shape [B=1,3,3], got [3, 3]
+    """
+    check_shape(K, "B,3,3", "K", {"B": batch})
     if not check_values():
         return
     check_finite("K", K)
@@ -57,9 +55,9 @@ def check_intrinsics(K: torch.Tensor, batch: int) -> None:
         raise ValueError("K is singular (zero focal length?)")
 
 
-def _check_pose(name: str, T: torch.Tensor, batch: int) -> None:
-    """T must be [B,4,4] and finite (values: when `check_values()`)."""
-    _check_shape(name, T, (batch, 4, 4))
+def _check_pose(name: str, T: torch.Tensor, dims: Dims) -> None:
+    """T must be [B,4,4] (B of `dims`) and finite (values: when `check_values()`)."""
+    check_shape(T, "B,4,4", name, dims)
     check_finite(name, T)
 
 
@@ -69,8 +67,13 @@ def _check_pose(name: str, T: torch.Tensor, batch: int) -> None:
 
 
 def euler2mat(angles: torch.Tensor) -> torch.Tensor:
-    """Rotation `R = Rx(rx) @ Ry(ry) @ Rz(rz)` from Euler angles [B,3] (radians) -> [B,3,3]."""
-    _check_shape("angles", angles, (None, 3))
+    """Rotation `R = Rx(rx) @ Ry(ry) @ Rz(rz)` from Euler angles [B,3] (radians) -> [B,3,3].
+
+    >>> R = euler2mat(torch.tensor([[0.0, 0.0, torch.pi / 2]]))  # a quarter turn about z: x -> y, y -> -x
+    >>> R[0].round().int().tolist()
+    [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    """
+    check_shape(angles, "B,3", "angles")
     rx, ry, rz = angles.unbind(-1)
     one, zero = torch.ones_like(rx), torch.zeros_like(rx)
     cx, sx, cy, sy, cz, sz = rx.cos(), rx.sin(), ry.cos(), ry.sin(), rz.cos(), rz.sin()
@@ -90,7 +93,7 @@ def pose_vec2mat(vec: torch.Tensor) -> torch.Tensor:
             [0., 0., 1., 3.],
             [0., 0., 0., 1.]])
     """
-    _check_shape("vec", vec, (None, 6))
+    check_shape(vec, "B,6", "vec")
     check_finite("vec", vec)
     T = torch.zeros(vec.shape[0], 4, 4, dtype=vec.dtype, device=vec.device)
     T[:, :3, :3] = euler2mat(vec[:, 3:])
@@ -106,7 +109,7 @@ def invert_pose(T: torch.Tensor) -> torch.Tensor:
     >>> torch.allclose(invert_pose(T) @ T, torch.eye(4), atol=1e-6)
     True
     """
-    _check_shape("T", T, (None, 4, 4))
+    check_shape(T, "B,4,4", "T")
     R_t = T[:, :3, :3].transpose(1, 2)
     out = torch.zeros_like(T)
     out[:, :3, :3] = R_t
@@ -116,7 +119,12 @@ def invert_pose(T: torch.Tensor) -> torch.Tensor:
 
 
 def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Apply [B,4,4] rigid transforms to a [B,3,H,W] point map: `R @ X + t`."""
+    """Apply [B,4,4] rigid transforms to a [B,3,H,W] point map: `R @ X + t`.
+
+    >>> T = pose_vec2mat(torch.tensor([[1.0, 2.0, 3.0, 0.0, 0.0, 0.0]]))
+    >>> transform_points(T, torch.tensor([0.0, 0.0, 5.0]).view(1, 3, 1, 1)).flatten()  # (0, 0, 5) + t
+    tensor([1., 2., 8.])
+    """
     B, _, H, W = points.shape
     X = points.reshape(B, 3, H * W)
     return (T[:, :3, :3] @ X + T[:, :3, 3:]).reshape(B, 3, H, W)
@@ -148,7 +156,7 @@ def project(points: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.
     >>> pixels[0, :, 1, 2], z[0, 0, 1, 2]  # back to (u, v) = (2, 1), depth 10
     (tensor([2., 1.]), tensor(10.))
     """
-    _check_shape("points", points, (None, 3, None, None))
+    check_shape(points, "B,3,H,W", "points")
     check_intrinsics(K, points.shape[0])
     B, _, H, W = points.shape
     z = points[:, 2:3]
@@ -158,14 +166,25 @@ def project(points: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.
 
 
 def pixels_to_grid(pixels: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """Pixel coordinates [B,2,H,W] -> `grid_sample` grid [B,H,W,2] with align_corners=True: 2u/(W-1) - 1."""
+    """Pixel coordinates [B,2,H,W] -> `grid_sample` grid [B,H,W,2] with align_corners=True: 2u/(W-1) - 1.
+
+    >>> pixels = torch.tensor([[[[0.0, 4.0]], [[0.0, 2.0]]]])  # (u, v) = (0, 0) and (4, 2): corners of a 3x5 image
+    >>> pixels_to_grid(pixels, height=3, width=5)[0, 0]
+    tensor([[-1., -1.],
+            [ 1.,  1.]])
+    """
     u = 2.0 * pixels[:, 0] / max(width - 1, 1) - 1.0
     v = 2.0 * pixels[:, 1] / max(height - 1, 1) - 1.0
     return torch.stack([u, v], dim=-1)
 
 
 def in_image(pixels: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """[B,1,H,W] bool: pixel position lies inside the image (between the outer pixel centres, 1e-3 px slack)."""
+    """[B,1,H,W] bool: pixel position lies inside the image (between the outer pixel centres, 1e-3 px slack).
+
+    >>> u = torch.tensor([-0.5, 0.0, 4.0, 4.0005])  # on a 3x5 image the centres run from u = 0 to u = 4
+    >>> in_image(torch.stack([u, torch.ones(4)]).view(1, 2, 1, 4), height=3, width=5).flatten()
+    tensor([False,  True,  True,  True])
+    """
     u, v = pixels[:, 0:1], pixels[:, 1:2]
     tol = 1e-3
     return (u >= -tol) & (u <= width - 1 + tol) & (v >= -tol) & (v <= height - 1 + tol)
@@ -211,14 +230,14 @@ def inverse_warp(
     >>> inverse_warp(image, torch.ones(1, 1, 5, 5), torch.eye(4)[None], K, residual=step).image[0, 0, 0]
     tensor([1., 2., 3., 4., 0.])
     """
-    _check_shape("src_image", src_image, (None, None, None, None))
+    dims = check_shape(src_image, "B,C,H,W", "src_image")
     check_finite("src_image", src_image)
     B, _, H, W = src_image.shape
-    _check_shape("tgt_depth", tgt_depth, (B, 1, H, W))
-    _check_pose("T_tgt_to_src", T_tgt_to_src, B)
+    check_shape(tgt_depth, "B,1,H,W", "tgt_depth", dims)
+    _check_pose("T_tgt_to_src", T_tgt_to_src, dims)
     points = transform_points(T_tgt_to_src, backproject(tgt_depth, K))
     if residual is not None:
-        _check_shape("residual", residual, (B, 3, H, W))
+        check_shape(residual, "B,3,H,W", "residual", dims)
         check_finite("residual", residual)
         points = points + residual
     pixels, z = project(points, K)
@@ -227,7 +246,7 @@ def inverse_warp(
     valid = in_image(pixels, H, W) & (z > _Z_MIN)
     result = InverseWarpResult(image=image, valid=valid, pixels=pixels)
     if src_depth is not None:
-        _check_shape("src_depth", src_depth, (B, 1, H, W))
+        check_shape(src_depth, "B,1,H,W", "src_depth", dims)
         check_finite("src_depth", src_depth)
         result.computed_depth = z
         result.projected_depth = F.grid_sample(
@@ -362,13 +381,19 @@ def forward_warp(
     `(j + (k + 0.5) / s - 0.5)` clamped to the image, with the bilinear image there and the pixel's own depth,
     to close the holes left by magnification. Differentiable in image and depth values (not in position).
     Computed in float32 at least, outside autocast; on a CPU in chunks of about `_SPLAT_CHUNK` pixels.
+
+    >>> K = torch.tensor([[[10.0, 0.0, 2.0], [0.0, 10.0, 2.0], [0.0, 0.0, 1.0]]])
+    >>> image = torch.arange(25.0).view(1, 1, 5, 5)
+    >>> T = pose_vec2mat(torch.tensor([[-0.1, 0.0, 0.0, 0.0, 0.0, 0.0]]))  # 0.1 left at depth 1: one pixel (f = 10)
+    >>> out = forward_warp(image, torch.ones(1, 1, 5, 5), T, K)
+    >>> out.image[0, 0, 0], out.valid[0, 0, 0]  # the last column is a hole: nothing landed there
+    (tensor([1., 2., 3., 4., 0.]), tensor([ True,  True,  True,  True, False]))
     """
-    _check_shape("src_image", src_image, (None, None, None, None))
+    dims = check_shape(src_image, "B,C,H,W", "src_image")
     check_finite("src_image", src_image)
     B, C, H, W = src_image.shape
-    _check_depth("src_depth", src_depth)
-    _check_shape("src_depth", src_depth, (B, 1, H, W))
-    _check_pose("T_src_to_tgt", T_src_to_tgt, B)
+    _check_depth("src_depth", src_depth, dims)
+    _check_pose("T_src_to_tgt", T_src_to_tgt, dims)
     check_intrinsics(K, B)
     if not isinstance(upscale, int) or upscale < 1:
         raise ValueError(f"upscale must be an integer >= 1, got {upscale!r}")

@@ -32,6 +32,7 @@ from kornia.metrics import ssim
 from dacsac_lite.csac import EPS as CSAC_EPS
 from dacsac_lite.csac import CSACResult, box_pixels, csac_loss, magnitude
 from dacsac_lite.geometry import check_intrinsics, pixels_to_grid
+from dacsac_lite.shapes import Dims, check_shape
 from dacsac_lite.valuecheck import check_finite, check_values
 
 PAPER_GAMMAS = (0.3, 1.5)  # supplement: {gamma1, gamma2} = {0.3, 1.5} "based on cross-validation"
@@ -50,43 +51,60 @@ CYCLE_EPS = 1e-24  # Gordon et al.'s floor of the cycle-consistency denominators
 # ----------------------------------------------------------------------------------------------
 
 
-def _check(name: str, x: torch.Tensor, channels: int | None = None, like: torch.Tensor | None = None) -> None:
-    """x must be a finite float tensor [B,C,H,W] (C = `channels`), with the batch and size of `like` (values: when `check_values()`)."""
-    if not isinstance(x, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-    if x.dim() != 4 or (channels is not None and x.shape[1] != channels):
-        want = f"[B,{channels if channels is not None else 'C'},H,W]"
-        raise ValueError(f"{name} must have shape {want}, got {list(x.shape)}")
-    if like is not None and (x.shape[0] != like.shape[0] or x.shape[2:] != like.shape[2:]):
-        raise ValueError(f"{name} has shape {list(x.shape)}, expected batch and size of {list(like.shape)}")
+def _check(name: str, x: torch.Tensor, shape: str, dims: Dims | None = None) -> Dims:
+    """x must have `shape` (`check_shape`, with the sizes of `dims`) and, a float tensor, be finite -> the bound dims.
+
+    The value check runs when `check_values()`.
+    """
+    dims = check_shape(x, shape, name, dims)
     if x.is_floating_point():
         check_finite(name, x)
+    return dims
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """Mean of x [B,C,H,W] over the pixels where mask [B,1,H,W] is true (all pixels if None) -> scalar.
 
     An empty mask gives 0, still attached to `x`.
+
+    >>> x = torch.tensor([[[[1.0, 2.0], [3.0, 4.0]]]])
+    >>> masked_mean(x, torch.tensor([[[[True, False], [True, False]]]]))  # the first column: (1 + 3) / 2
+    tensor(2.)
+    >>> masked_mean(x, torch.zeros(1, 1, 2, 2, dtype=torch.bool))  # no pixel: 0
+    tensor(0.)
     """
     if mask is None:
         return x.mean()
-    _check("mask", mask, 1, like=x)
+    _check("mask", mask, "B,1,H,W", check_shape(x, "B,C,H,W", "x"))
     m = mask.to(x.dtype).expand_as(x)
     return (x * m).sum() / m.sum().clamp(min=1.0)
 
 
 def gradient_x(x: torch.Tensor) -> torch.Tensor:
-    """Forward difference along columns: [B,C,H,W] -> [B,C,H,W-1], `x(u+1, v) - x(u, v)`."""
+    """Forward difference along columns: [B,C,H,W] -> [B,C,H,W-1], `x(u+1, v) - x(u, v)`.
+
+    >>> gradient_x(torch.tensor([[[[1.0, 2.0, 4.0], [0.0, 0.0, 3.0]]]]))
+    tensor([[[[1., 2.],
+              [0., 3.]]]])
+    """
     return x[..., :, 1:] - x[..., :, :-1]
 
 
 def gradient_y(x: torch.Tensor) -> torch.Tensor:
-    """Forward difference along rows: [B,C,H,W] -> [B,C,H-1,W], `x(u, v+1) - x(u, v)`."""
+    """Forward difference along rows: [B,C,H,W] -> [B,C,H-1,W], `x(u, v+1) - x(u, v)`.
+
+    >>> gradient_y(torch.tensor([[[[1.0, 2.0, 4.0], [0.0, 0.0, 3.0]]]]))
+    tensor([[[[-1., -2., -1.]]]])
+    """
     return x[..., 1:, :] - x[..., :-1, :]
 
 
 def mean_normalize(x: torch.Tensor) -> torch.Tensor:
-    """Divide each image of x [B,1,H,W] by its spatial mean (Monodepth2's scale-free disparity) -> [B,1,H,W]."""
+    """Divide each image of x [B,1,H,W] by its spatial mean (Monodepth2's scale-free disparity) -> [B,1,H,W].
+
+    >>> mean_normalize(torch.tensor([[[[1.0, 3.0]]]]))  # mean 2
+    tensor([[[[0.5000, 1.5000]]]])
+    """
     return x / (x.mean(dim=(2, 3), keepdim=True) + EPS)
 
 
@@ -114,8 +132,8 @@ def photometric_error(
     >>> photometric_error(image, brighter, gammas=(1.0, 0.0)).mean().item() < 0.1  # L1 alone: at most 0.1
     True
     """
-    _check("target", target, 3)
-    _check("warped", warped, 3, like=target)
+    dims = _check("target", target, "B,3,H,W")
+    _check("warped", warped, "B,3,H,W", dims)
     gamma1, gamma2 = gammas
     error = gamma1 * (target - warped).abs().mean(dim=1, keepdim=True)
     if gamma2 > 0:
@@ -133,8 +151,8 @@ def geometric_inconsistency(computed_depth: torch.Tensor, projected_depth: torch
     >>> geometric_inconsistency(torch.tensor([[[[3.0, 2.0]]]]), torch.tensor([[[[1.0, 2.0]]]]))
     tensor([[[[0.5000, 0.0000]]]])
     """
-    _check("computed_depth", computed_depth, 1)
-    _check("projected_depth", projected_depth, 1, like=computed_depth)
+    dims = _check("computed_depth", computed_depth, "B,1,H,W")
+    _check("projected_depth", projected_depth, "B,1,H,W", dims)
     total = (computed_depth + projected_depth).clamp(min=EPS)
     return ((computed_depth - projected_depth).abs() / total).clamp(0.0, 1.0)
 
@@ -144,8 +162,11 @@ def inconsistency_mask(inconsistency: torch.Tensor, threshold: float = INCONSIST
 
     Pixels whose two depths disagree are occluded or disoccluded between the frames (or wrongly moved);
     they are masked out of L_p. Insta-DM uses this rule with threshold 0.1 for its motion consistency loss.
+
+    >>> inconsistency_mask(torch.tensor([[[[0.0, 0.05, 0.1, 0.5]]]]))  # D_diff >= 0.1 is masked out
+    tensor([[[[ True,  True, False, False]]]])
     """
-    _check("inconsistency", inconsistency, 1)
+    _check("inconsistency", inconsistency, "B,1,H,W")
     return inconsistency < threshold
 
 
@@ -156,8 +177,14 @@ def auto_mask(
 
     target, source, warped [B,3,H,W] -> bool [B,1,H,W]. Pixels where the unwarped source already fits at
     least as well (static scenes, objects moving with the camera, textureless regions) are False.
+
+    >>> target = torch.rand(1, 3, 4, 4, generator=torch.Generator().manual_seed(0))
+    >>> bool(auto_mask(target, target, target).any())  # a static scene: the unwarped source fits as well
+    False
+    >>> bool(auto_mask(target, target.flip(-1), target).all())  # a moved source that the warp undoes
+    True
     """
-    _check("source", source, 3, like=target)
+    _check("source", source, "B,3,H,W", check_shape(target, "B,3,H,W", "target"))
     return photometric_error(target, warped, gammas) < photometric_error(target, source, gammas)
 
 
@@ -178,12 +205,22 @@ def photometric_loss(
     pixel is weighted by `1 - D_diff` instead (SC-SfMLearner's weight mask). The map is detached: it
     decides which pixels count, it is not itself minimised (L_g does that).
     -> scalar.
+
+    >>> target, warped = torch.zeros(1, 3, 2, 2), torch.zeros(1, 3, 2, 2)
+    >>> warped[..., 0, :] = 0.4  # the top row is 0.4 off
+    >>> photometric_loss(target, warped, gammas=(1.0, 0.0))  # L1 only: (2 x 0.4 + 2 x 0) / 4
+    tensor(0.2000)
+    >>> inconsistency = torch.tensor([[[[0.5, 0.5], [0.0, 0.0]]]])
+    >>> photometric_loss(target, warped, inconsistency=inconsistency, gammas=(1.0, 0.0))  # the top row masked out
+    tensor(0.)
+    >>> photometric_loss(target, warped, inconsistency=inconsistency, threshold=None, gammas=(1.0, 0.0))  # x (1 - 0.5)
+    tensor(0.1000)
     """
     error = photometric_error(target, warped, gammas, window)
     if mask is None:
         mask = torch.ones_like(error, dtype=torch.bool)
     if inconsistency is not None:
-        _check("inconsistency", inconsistency, 1, like=target)
+        _check("inconsistency", inconsistency, "B,1,H,W", check_shape(target, "B,3,H,W", "target"))
         if threshold is None:
             error = error * (1.0 - inconsistency.detach())
         else:
@@ -199,7 +236,11 @@ def photometric_loss(
 def geometric_loss(
     computed_depth: torch.Tensor, projected_depth: torch.Tensor, mask: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """L_g (SC-SfMLearner's geometry consistency loss): mean of D_diff over the valid pixels -> scalar."""
+    """L_g (SC-SfMLearner's geometry consistency loss): mean of D_diff over the valid pixels -> scalar.
+
+    >>> geometric_loss(torch.tensor([[[[3.0, 2.0]]]]), torch.tensor([[[[1.0, 2.0]]]]))  # D_diff 0.5 and 0
+    tensor(0.2500)
+    """
     return masked_mean(geometric_inconsistency(computed_depth, projected_depth), mask)
 
 
@@ -208,9 +249,18 @@ def smoothness_loss(disparity: torch.Tensor, image: torch.Tensor) -> torch.Tenso
 
     disparity [B,1,H,W] (inverse depth), image [B,3,H,W]:
     `mean |d_x d*| exp(-mean_c |d_x I|) + mean |d_y d*| exp(-mean_c |d_y I|)`, `d* = d / mean(d)`.
+
+    >>> disparity = torch.ones(1, 1, 4, 4)
+    >>> disparity[..., 2:] = 2.0  # a step: d* = 2/3, then 4/3
+    >>> round(float(smoothness_loss(disparity, torch.zeros(1, 3, 4, 4))), 4)  # 4 rows x 2/3 over 12 differences
+    0.2222
+    >>> edge = torch.zeros(1, 3, 4, 4)
+    >>> edge[..., 2:] = 1.0  # an image edge at the step: its weight is exp(-1)
+    >>> round(float(smoothness_loss(disparity, edge)), 4)
+    0.0818
     """
-    _check("disparity", disparity, 1)
-    _check("image", image, 3, like=disparity)
+    dims = _check("disparity", disparity, "B,1,H,W")
+    _check("image", image, "B,3,H,W", dims)
     d = mean_normalize(disparity)
     wx = torch.exp(-gradient_x(image).abs().mean(dim=1, keepdim=True))
     wy = torch.exp(-gradient_y(image).abs().mean(dim=1, keepdim=True))
@@ -230,11 +280,14 @@ def height_prior_loss(
     D_mean the image's mean depth, detached as in Insta-DM (so the loss cannot shrink by pushing the
     sky away), averaged over all boxes of the batch. Boxes with no pixel in the image are skipped; no box
     gives 0 (attached to `depth`).
+
+    >>> K = torch.tensor([[[100.0, 0.0, 10.0], [0.0, 100.0, 10.0], [0.0, 0.0, 1.0]]])
+    >>> box = [torch.tensor([[5.0, 5.0, 15.0, 15.0]])]  # 10 rows: a 1.5 high object is at f_y 1.5 / 10 = 15
+    >>> height_prior_loss(torch.full((1, 1, 20, 20), 10.0), box, K, height_prior=1.5)  # |10 - 15| / 10
+    tensor(0.5000)
     """
-    _check("depth", depth, 1)
+    _check("depth", depth, "B,1,H,W")
     B, _, H, W = depth.shape
-    if not isinstance(K, torch.Tensor):
-        raise ValueError(f"K must be a tensor [{B},3,3], got {type(K)}")
     check_intrinsics(K, B)
     if check_values() and not (depth.detach().mean(dim=(1, 2, 3)) > 0).all():
         raise ValueError("depth: every image needs a positive mean depth (L_h divides by it)")
@@ -273,6 +326,14 @@ def motion_regularization_loss(
     `csac_options` go to `dacsac_lite.csac.csac_loss` (alpha, beta, num_hypotheses, generator, ...).
     `attract` > 0 (a departure, `loss.csac_attract`): plus `attract` times `attraction_loss`, which pulls each
     box's foreground to its refined vector (Eq. 5's sigmoid passes no gradient far from the refined magnitude).
+
+    >>> depth = torch.full((1, 1, 4, 4), 10.0)
+    >>> depth[..., 1:3, 1:3] = 2.0  # a near object in the middle of the box
+    >>> field = torch.zeros(1, 3, 4, 4)
+    >>> field[:, 2, 1:3, 1:3] = 1.0  # it moves, the background does not
+    >>> loss = motion_regularization_loss(field, depth, [torch.tensor([[0.0, 0.0, 4.0, 4.0]])], num_hypotheses=None)
+    >>> round(float(loss), 4)  # every pixel at its set's refined motion: the floor 1 - sigmoid(30 x 0.2) each
+    0.0025
     """
     result = csac_loss(residual, depth, boxes, **csac_options)
     if attract <= 0:
@@ -286,6 +347,16 @@ def attraction_loss(residual: torch.Tensor, result: CSACResult, boxes: list[torc
     residual [B,3,H,W] (differentiable), `result` the `csac_loss` of it in `boxes` (v_f = its refined fg vector
     per box, detached; inlier scores clamped to at least 0.05, so an outlier of the car is still pulled in).
     A departure: one vector per object, the rigid-body assumption of §3.3 made a loss that does not saturate.
+
+    >>> depth = torch.full((1, 1, 4, 4), 10.0)
+    >>> depth[..., 1:3, 1:3] = 2.0  # the Otsu foreground: 4 pixels
+    >>> field = torch.zeros(1, 3, 4, 4)
+    >>> field[:, 2, 1:3, 1:3] = 1.0
+    >>> field[:, 2, 1, 1] = 0.5  # one of them half as fast: an outlier, weight 0.05
+    >>> boxes = [torch.tensor([[0.0, 0.0, 4.0, 4.0]])]
+    >>> result = csac_loss(field, depth, boxes, num_hypotheses=None)  # refined fg vector (0, 0, 1)
+    >>> round(float(attraction_loss(field, result, boxes)), 4)  # 0.05 x 0.5 / (3 + 0.05)
+    0.0082
     """
     B, _, H, W = residual.shape
     px = box_pixels(boxes, H, W, residual.device)
@@ -299,8 +370,13 @@ def attraction_loss(residual: torch.Tensor, result: CSACResult, boxes: list[torc
 
 
 def motion_edge_weights(depth: torch.Tensor, tau: float = TAU) -> tuple[torch.Tensor, torch.Tensor]:
-    """Eq. 7's reparametrised edge weights `exp(-|grad D*| / tau)`, D* = D / mean(D) -> ([B,1,H,W-1], [B,1,H-1,W])."""
-    _check("depth", depth, 1)
+    """Eq. 7's reparametrised edge weights `exp(-|grad D*| / tau)`, D* = D / mean(D) -> ([B,1,H,W-1], [B,1,H-1,W]).
+
+    >>> wx, wy = motion_edge_weights(torch.tensor([[[[1.0, 1.0, 1.0, 2.0]]]]), tau=1.0)  # D* = 0.8, 0.8, 0.8, 1.6
+    >>> wx  # exp(-0.8) across the depth edge
+    tensor([[[[1.0000, 1.0000, 0.4493]]]])
+    """
+    _check("depth", depth, "B,1,H,W")
     if not tau > 0:
         raise ValueError(f"tau must be positive, got {tau}")
     d = mean_normalize(depth)
@@ -316,9 +392,18 @@ def motion_smoothness_loss(residual: torch.Tensor, depth: torch.Tensor, tau: flo
     not train depth. `norm` "l1" (a departure, `loss.ms_norm`): the absolute instead of the squared weighted
     gradient (an edge-aware total variation, whose minimisers are piecewise constant: one vector per object);
     "l2" is Eq. 7.
+
+    >>> residual = torch.zeros(1, 3, 2, 4)
+    >>> residual[:, 0, :, 2:] = 1.0  # a step of 1 in x between columns 1 and 2
+    >>> round(float(motion_smoothness_loss(residual, torch.ones(1, 1, 2, 4))), 4)  # flat depth: 2 of 6 differences
+    0.3333
+    >>> depth = torch.ones(1, 1, 2, 4)
+    >>> depth[..., 2:] = 2.0  # a depth edge at the step: weight exp(-(2/3) / 0.1)
+    >>> float(motion_smoothness_loss(residual, depth)) < 1e-6
+    True
     """
-    _check("residual", residual, 3)
-    _check("depth", depth, 1, like=residual)
+    dims = _check("residual", residual, "B,3,H,W")
+    _check("depth", depth, "B,1,H,W", dims)
     if norm not in MS_NORMS:
         raise ValueError(f"norm must be one of {MS_NORMS}, got {norm!r}")
     wx, wy = motion_edge_weights(depth.detach(), tau)
@@ -329,13 +414,25 @@ def motion_smoothness_loss(residual: torch.Tensor, depth: torch.Tensor, tau: flo
 
 
 def blur(image: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Gaussian blur of [B,C,H,W] with standard deviation `sigma` pixels (kernel +-3 sigma, reflected borders)."""
+    """Gaussian blur of [B,C,H,W] with standard deviation `sigma` pixels (kernel +-3 sigma, reflected borders).
+
+    >>> impulse = torch.zeros(1, 1, 9, 9)
+    >>> impulse[..., 4, 4] = 1.0
+    >>> out = blur(impulse, sigma=1.0)
+    >>> round(float(out.sum()), 4), round(float(out[0, 0, 4, 4]), 4)  # the mass kept; the peak about 1 / (2 pi)
+    (1.0, 0.1592)
+    """
     size = 2 * math.ceil(3 * sigma) + 1
     return gaussian_blur2d(image, (size, size), (sigma, sigma), border_type="reflect")
 
 
 def sample_at(image: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
-    """Bilinear samples of image [B,C,H,W] at pixel positions [B,2,H',W'] (u, v) -> [B,C,H',W'], 0 outside."""
+    """Bilinear samples of image [B,C,H,W] at pixel positions [B,2,H',W'] (u, v) -> [B,C,H',W'], 0 outside.
+
+    >>> image = torch.arange(6.0).view(1, 1, 2, 3)  # rows [0, 1, 2] and [3, 4, 5]
+    >>> sample_at(image, torch.tensor([[[[0.5, 2.0, 5.0]], [[0.0, 0.5, 0.0]]]]))  # (u, v) = (0.5, 0), (2, 0.5), (5, 0)
+    tensor([[[[0.5000, 3.5000, 0.0000]]]])
+    """
     grid = pixels_to_grid(pixels, *image.shape[-2:])
     return F.grid_sample(image, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
 
@@ -346,6 +443,10 @@ def normalize_motion(residual: torch.Tensor, translation: torch.Tensor) -> torch
     translation [B,3,H,W] (or [B,3,1,1]): the total translation `t + t_res` of each pixel; its root mean square
     over pixels (`sqrt(3 mean t^2)`, the mean Euclidean norm's scale) is detached here, so the normaliser is a
     unit, not something the loss can grow to shrink the penalty.
+
+    >>> translation = torch.tensor([0.0, 0.0, 2.0]).view(1, 3, 1, 1)  # RMS sqrt(3 x 4 / 3) = 2
+    >>> normalize_motion(torch.ones(1, 3, 1, 1), translation).flatten()
+    tensor([0.5000, 0.5000, 0.5000])
     """
     rms = (3.0 * translation.detach().square().mean(dim=(1, 2, 3), keepdim=True)).sqrt()
     return residual / (rms + EPS)
@@ -364,7 +465,7 @@ def motion_sparsity_loss(residual: torch.Tensor) -> torch.Tensor:
     >>> round(float(motion_sparsity_loss(field)), 4)  # (4 x 2 m sqrt(1 / m + 1) + 12 x 2 m) / 48 entries
     0.2182
     """
-    _check("residual", residual, 3)
+    _check("residual", residual, "B,3,H,W")
     t = residual.abs()
     m = t.mean(dim=(2, 3), keepdim=True).detach()
     return (2.0 * m * torch.sqrt(t / (m + CYCLE_EPS) + 1.0)).mean()
@@ -391,14 +492,22 @@ def motion_consistency_loss(
         L_mc = mean_b e_R + mean_{p in mask} e_t(p)
 
     (squared Frobenius / Euclidean norms). Both terms are 0 for consistent fields and scale-free.
+
+    >>> from dacsac_lite.geometry import invert_pose, pose_vec2mat
+    >>> T = pose_vec2mat(torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]))  # 1 forward
+    >>> zero = torch.zeros(1, 3, 2, 2)
+    >>> pixels = torch.stack(torch.meshgrid(torch.arange(2.0), torch.arange(2.0), indexing="xy"))[None]
+    >>> motion_consistency_loss(T, zero, invert_pose(T), zero, pixels)  # forward, then back: consistent
+    tensor(0.)
+    >>> motion_consistency_loss(T, zero, T, zero, pixels)  # forward twice: |1 + 1|^2 / (1 + 1)
+    tensor(2.)
     """
-    _check("residual_2_to_1", residual_2_to_1, 3)
-    _check("residual_1_to_2", residual_1_to_2, 3, like=residual_2_to_1)
-    _check("pixels", pixels, 2, like=residual_2_to_1)
+    dims = _check("residual_2_to_1", residual_2_to_1, "B,3,H,W")
+    _check("residual_1_to_2", residual_1_to_2, "B,3,H,W", dims)
+    _check("pixels", pixels, "B,2,H,W", dims)
+    check_shape(T_2_to_1, "B,4,4", "T_2_to_1", dims)
+    check_shape(T_1_to_2, "B,4,4", "T_1_to_2", dims)
     B, _, H, W = residual_2_to_1.shape
-    for name, T in (("T_2_to_1", T_2_to_1), ("T_1_to_2", T_1_to_2)):
-        if not isinstance(T, torch.Tensor) or tuple(T.shape) != (B, 4, 4):
-            raise ValueError(f"{name} must be a tensor [{B},4,4], got {getattr(T, 'shape', type(T))}")
     R_21, R_12 = T_2_to_1[:, :3, :3], T_1_to_2[:, :3, :3]
     eye = torch.eye(3, dtype=R_21.dtype, device=R_21.device)
     rot = (R_12 @ R_21 - eye).square().sum(dim=(1, 2))

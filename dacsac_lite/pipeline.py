@@ -42,6 +42,7 @@ from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_v
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
 from dacsac_lite.nets import DepthNet, MotionNet
 from dacsac_lite.nets.motion import AttentionMaps
+from dacsac_lite.shapes import check_shape
 from dacsac_lite.valuecheck import check_finite, internal
 
 OVERRIDE_KEYS = ("depth", "pose", "residual")
@@ -70,8 +71,7 @@ def gt_residual_overrides(gt_residual: torch.Tensor) -> dict[Pair, torch.Tensor]
     `gt_residual[:, s]` is `X_{s+1} - T_{s->s+1} X_s` on frame s's grid: the residual of the pair whose final
     inverse warp has target I2 = s and source I1 = s + 1.
     """
-    if not isinstance(gt_residual, torch.Tensor) or gt_residual.dim() != 5 or gt_residual.shape[2] != 3:
-        raise ValueError(f"gt_residual must be [B,S-1,3,H,W], got {getattr(gt_residual, 'shape', type(gt_residual))}")
+    check_shape(gt_residual, "B,N,3,H,W", "gt_residual")  # N = S - 1 pairs
     return {(s + 1, s): gt_residual[:, s] for s in range(gt_residual.shape[1])}
 
 
@@ -161,19 +161,15 @@ def _check_batch(batch: Mapping) -> tuple[int, int, int, int]:
     for key in ("images", "K"):
         if key not in batch:
             raise KeyError(f"batch has no {key!r} (keys: {sorted(batch)})")
-    images, K = batch["images"], batch["K"]
-    if not isinstance(images, torch.Tensor) or images.dim() != 5 or images.shape[2] != 3:
-        raise ValueError(f"batch['images'] must be [B,S,3,H,W], got {getattr(images, 'shape', type(images))}")
-    B, S, _, H, W = images.shape
-    if not isinstance(K, torch.Tensor) or tuple(K.shape) != (B, 3, 3):
-        raise ValueError(f"batch['K'] must be [{B},3,3], got {getattr(K, 'shape', type(K))}")
-    check_finite("batch['images']", images)
-    return B, S, H, W
+    dims = check_shape(batch["images"], "B,S,3,H,W", "batch['images']")
+    check_shape(batch["K"], "B,3,3", "batch['K']", dims)
+    check_finite("batch['images']", batch["images"])
+    return dims["B"], dims["S"], dims["H"], dims["W"]
 
 
 def _check_override(name: str, x: torch.Tensor, shape: tuple[int, ...]) -> None:
-    if not isinstance(x, torch.Tensor) or tuple(x.shape) != shape:
-        raise ValueError(f"override {name!r} must have shape {list(shape)}, got {getattr(x, 'shape', type(x))}")
+    """An override must be a tensor of `shape` (sizes), finite (always checked: a user's tensor)."""
+    check_shape(x, shape, f"override {name!r}")
     if not torch.isfinite(x).all():
         raise ValueError(f"override {name!r} contains NaN or inf")
 

@@ -28,6 +28,10 @@ def test_data_never_imports_eval(graph):
     assert import_graph.data_to_eval(graph) == []
 
 
+def test_the_shape_checker_imports_nothing_from_the_package(graph):
+    assert graph["dacsac_lite.shapes"] == {}  # every module, the data layer included, may use it
+
+
 def test_the_readers_take_their_frame_helpers_from_data_frame(graph):
     for reader in ("kitti", "cityscapes", "waymo"):
         deps = graph[f"dacsac_lite.data.{reader}"]

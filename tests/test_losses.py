@@ -366,7 +366,7 @@ def test_losses_have_finite_gradients(key):
 
 def test_bad_input_raises_clear_errors():
     x = _random_inputs()
-    with pytest.raises(ValueError, match=r"warped must have shape \[B,3,H,W\]"):
+    with pytest.raises(ValueError, match=r"warped must have shape \[B=2,3,H=12,W=16\], got \[2, 1, 12, 16\]"):
         photometric_error(x["image"], x["warped"][:, :1])
     nan = x["residual"].clone()
     nan[0, 0, 0, 0] = float("nan")
@@ -374,7 +374,7 @@ def test_bad_input_raises_clear_errors():
         motion_sparsity_loss(nan)
     with pytest.raises(ValueError, match="tau must be positive"):
         motion_smoothness_loss(x["residual"], x["depth"], tau=0.0)
-    with pytest.raises(ValueError, match="depth has shape"):
+    with pytest.raises(ValueError, match=r"depth must have shape \[B=2,1,H=12,W=16\], got \[2, 1, 12, 5\]"):
         motion_smoothness_loss(x["residual"], x["depth"][..., :5])
     with pytest.raises(ValueError, match="T_1_to_2"):
         pixels = x["depth"].expand(-1, 2, -1, -1)

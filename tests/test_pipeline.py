@@ -233,7 +233,7 @@ def test_bad_overrides_and_batches(model):
         model(batch, overrides={"residual": {(0, 1): torch.zeros(1, 3, 40, 64)}}, pairs=[(0, 1), (1, 0)])
     with pytest.raises(ValueError, match="not two different frames"):
         model(batch, pairs=[(0, 3)])
-    with pytest.raises(ValueError, match=r"images'\] must be \[B,S,3,H,W\]"):
+    with pytest.raises(ValueError, match=r"images'\] must have shape \[B,S,3,H,W\], got \[1, 3, 40, 64\]"):
         model({"images": torch.rand(1, 3, 40, 64), "K": batch["K"]})
     with pytest.raises(KeyError, match="'K'"):
         model({"images": batch["images"]})

@@ -21,13 +21,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dacsac_lite.shapes import check_shape
+
 
 def _check_boxes(boxes: torch.Tensor) -> None:
     """Boxes must be a finite float tensor [N,4] with x1 < x2 and y1 < y2."""
-    if not isinstance(boxes, torch.Tensor):
-        raise TypeError(f"boxes must be a torch.Tensor, got {type(boxes).__name__}")
-    if boxes.dim() != 2 or boxes.shape[1] != 4:
-        raise ValueError(f"boxes must have shape [N,4], got {list(boxes.shape)}")
+    check_shape(boxes, "N,4", "boxes")
     if not boxes.is_floating_point():
         raise TypeError(f"boxes must be a float tensor, got {boxes.dtype}")
     if not torch.isfinite(boxes).all():
@@ -114,8 +113,7 @@ def boxes_to_mask(boxes: list[torch.Tensor], height: int, width: int) -> torch.T
 
 def boxes_from_instance_mask(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Tight boxes of every instance of an id mask [H,W] (0 = no object) -> (boxes [N,4], ids [N])."""
-    if not isinstance(mask, torch.Tensor) or mask.dim() != 2:
-        raise ValueError("instance mask must be a torch.Tensor [H,W]")
+    check_shape(mask, "H,W", "instance mask")
     if mask.is_floating_point():
         raise TypeError(f"instance mask must hold integer ids, got {mask.dtype}")
     height, width = mask.shape

@@ -21,6 +21,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from dacsac_lite.shapes import check_shape
+
 MODES = ("ego", "res")
 
 
@@ -80,8 +82,7 @@ class DAM(nn.Module):
     def forward(self, x: torch.Tensor, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
         """x [B,c,h,w] -> (out [B,c,h,w], attention [B,1,h,w] detached) through the block of `mode` ("ego" or "res")."""
         check_mode(mode)
-        if x.dim() != 4 or x.shape[1] != self.channels:
-            raise ValueError(f"DAM({self.channels}) needs [B,{self.channels},h,w], got {list(x.shape)}")
+        check_shape(x, f"B,{self.channels},h,w", f"the input of DAM({self.channels})")
         out, attention = self.blocks[mode](x)
         return out, attention.detach()
 
@@ -93,7 +94,6 @@ def attention_mass(attention: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     attention gives the region's area fraction (exactly when H, W are multiples of h, w): more than that
     means the block looks at the region.
     """
-    if attention.dim() != 4 or mask.dim() != 4 or attention.shape[:2] != mask.shape[:2] or attention.shape[1] != 1:
-        raise ValueError(f"need attention [B,1,h,w] and mask [B,1,H,W], got {list(attention.shape)}, {list(mask.shape)}")
+    check_shape(mask, "B,1,H,W", "mask", check_shape(attention, "B,1,h,w", "attention"))
     cover = F.adaptive_avg_pool2d(mask.to(attention.dtype), attention.shape[-2:])
     return (attention * cover).sum(dim=(1, 2, 3))

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from dacsac_lite.geometry import pose_vec2mat
 from dacsac_lite.nets.dam import DAM, check_mode
 from dacsac_lite.nets.resnet import NetPreset, ResNetEncoder, check_input, get_preset, normalize_image, scaled_channels
+from dacsac_lite.shapes import Dims, check_shape
 from dacsac_lite.valuecheck import check_finite, check_values
 
 DAM_POSITIONS = {
@@ -51,12 +52,12 @@ REFINE_MIN_CHANNELS = 4  # Gordon et al. 2019: each refinement tower has max(4, 
 AttentionMaps = dict[str, torch.Tensor]  # DAM attention maps [B,1,h,w] of one call, by encoder block ("layer4.1", ...)
 
 
-def check_depth_input(name: str, depth: torch.Tensor, like: torch.Tensor) -> None:
-    """Depth must be [B,1,H,W] like the image, finite and >= 0 (0 = unknown, e.g. a forward-warp hole; values: when `check_values()`)."""
-    B, _, H, W = like.shape
-    if not isinstance(depth, torch.Tensor) or tuple(depth.shape) != (B, 1, H, W):
-        shape = list(depth.shape) if isinstance(depth, torch.Tensor) else type(depth).__name__
-        raise ValueError(f"{name} must have shape [{B},1,{H},{W}], got {shape}")
+def check_depth_input(name: str, depth: torch.Tensor, dims: Dims) -> None:
+    """Depth must be [B,1,H,W] with the image's sizes `dims`, finite and >= 0 (0 = unknown, e.g. a forward-warp hole).
+
+    The value checks run when `check_values()`.
+    """
+    check_shape(depth, "B,1,H,W", name, dims)
     check_finite(name, depth)
     if check_values() and (depth < 0).any():
         raise ValueError(f"{name} must be >= 0 (0 marks unknown depth)")
@@ -77,12 +78,10 @@ def normalize_motion_input(
     the mean inverse depth over the valid pixels of both maps. Returns (x [B,8,H,W], d_mean [B]),
     d_mean = 1 / (that mean), the depth scale that translations are expressed in.
     """
-    for name, image in (("I_a", I_a), ("I_b", I_b)):
-        check_input(name, image, 3)
-    if I_a.shape != I_b.shape:
-        raise ValueError(f"I_a and I_b must have the same shape, got {list(I_a.shape)} and {list(I_b.shape)}")
-    check_depth_input("D_a", D_a, I_a)
-    check_depth_input("D_b", D_b, I_a)
+    dims = check_input("I_a", I_a, 3)
+    check_input("I_b", I_b, 3, dims)
+    check_depth_input("D_a", D_a, dims)
+    check_depth_input("D_b", D_b, dims)
     disp = safe_inverse_depth(torch.cat([D_a, D_b], dim=1))  # [B,2,H,W]
     count = (torch.cat([D_a, D_b], dim=1) > 0).flatten(1).sum(1).clamp(min=1)
     mean_disp = (disp.flatten(1).sum(1) / count).clamp(min=1e-6)  # [B]

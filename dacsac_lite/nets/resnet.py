@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
+from dacsac_lite.shapes import Dims, check_shape
 from dacsac_lite.valuecheck import check_finite
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -68,20 +69,18 @@ def normalize_image(image: torch.Tensor) -> torch.Tensor:
     return (image - mean) / std
 
 
-def check_input(name: str, x: torch.Tensor, channels: int) -> None:
-    """Raise a clear error unless `x` is a finite [B,channels,H,W] tensor with H, W >= 33.
+def check_input(name: str, x: torch.Tensor, channels: int, dims: Dims | None = None) -> Dims:
+    """Raise a clear error unless `x` is a finite [B,channels,H,W] tensor (sizes of `dims`) with H, W >= 33 -> dims.
 
     The encoder halves the resolution five times (ceil), so the 1/32 feature map has
     `ceil(H/32)` rows; the decoders' reflection padding needs at least 2, i.e. H, W >= 33.
     Sizes not divisible by 32 are handled: every decoder upsamples to the size of its skip feature.
     """
-    if not isinstance(x, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-    if x.dim() != 4 or x.shape[1] != channels:
-        raise ValueError(f"{name} must have shape [B,{channels},H,W], got {list(x.shape)}")
-    if min(x.shape[2:]) < 33:
-        raise ValueError(f"{name} is {x.shape[2]}x{x.shape[3]}; the networks need H, W >= 33 (1/32 map >= 2 px)")
+    dims = check_shape(x, f"B,{channels},H,W", name, dims)
+    if min(dims["H"], dims["W"]) < 33:
+        raise ValueError(f"{name} is {dims['H']}x{dims['W']}; the networks need H, W >= 33 (1/32 map >= 2 px)")
     check_finite(name, x)  # values: when check_values()
+    return dims
 
 
 def conv3x3(c_in: int, c_out: int, stride: int = 1) -> nn.Conv2d:
@@ -200,8 +199,7 @@ def adapt_conv1_weight(weight: torch.Tensor, layout: str) -> torch.Tensor:
     `3 / len(layout)`, so an input whose channels all carry the same grey image gives the same conv1
     response as the 3-channel network (Monodepth2 divides by the number of stacked frames: 3/6 = 1/2).
     """
-    if weight.dim() != 4 or weight.shape[1] != 3:
-        raise ValueError(f"conv1 weight must be [c,3,k,k], got {list(weight.shape)}")
+    check_shape(weight, "C,3,KH,KW", "conv1 weight")
     if not layout or any(ch not in "RGBD" for ch in layout):
         raise ValueError(f"layout must be a non-empty string of R, G, B, D letters, got {layout!r}")
     grey = weight.mean(dim=1, keepdim=True)
