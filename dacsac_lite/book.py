@@ -9,7 +9,11 @@
    committed), which `book/_toc.yml` includes by a glob.
 3. Tables printed as text (`eval.cli.format_table`: a header, a rule of dashes, right-aligned columns) become
    HTML tables (`text_tables`), which wrap to the page instead of running off it.
-4. `jupyter-book build book/` renders the pages (no execution at that step, no network).
+4. Widgets (ipywidgets) become text (`widget_notes`): a page needs the JavaScript widget manager to draw them,
+   which jupyter-book would load from a CDN, so offline their area would stay empty. A live widget (sliders)
+   becomes a note: the chapters show chosen settings of their sliders as static figures next to them
+   (`dacsac_lite.sliders`). A progress bar becomes the text of its last state.
+5. `jupyter-book build book/` renders the pages (no execution at that step, no network).
 
 Every PNG figure of the build carries, in a `dacsac-fonts` text chunk, the smallest font it draws (points) and
 its dpi (`record_figure_fonts`, installed in the chapters' kernels), so the book test can check the size at
@@ -243,6 +247,61 @@ def text_tables(nb: nbformat.NotebookNode) -> nbformat.NotebookNode:
     return nb
 
 
+WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+WIDGET_STATE = "application/vnd.jupyter.widget-state+json"
+WIDGET_NOTE = ("*In JupyterLab (`jupyter lab notebooks/`) this cell shows sliders that redraw the figure. This page is "
+               "built offline, without the JavaScript that draws them: the figure above shows chosen settings of them.*")
+_TAG = re.compile(r"<[^>]*>")
+
+
+def _widget_text(state: dict, model_id: str) -> str:
+    """The final text of a widget from the notebook's widget state: the text of its labels and HTML, a progress
+    bar as `|#####     |`, a box as its children's texts one after the other (a tqdm bar: "phase 1: 100%|...| 4/4")."""
+    model = state.get(model_id, {})
+    values = model.get("state", {})
+    name = model.get("model_name", "")
+    if "children" in values:
+        return "".join(_widget_text(state, child.replace("IPY_MODEL_", "")) for child in values["children"])
+    if "Progress" in name:
+        span = (values.get("max", 1.0) - values.get("min", 0.0)) or 1.0
+        filled = round(10 * min(max((values.get("value", 0.0) - values.get("min", 0.0)) / span, 0.0), 1.0))
+        return "|" + "#" * filled + " " * (10 - filled) + "|"
+    value = values.get("value")
+    return html.unescape(_TAG.sub("", value)).replace("\u2007", " ") if isinstance(value, str) else ""
+
+
+def widget_notes(nb: nbformat.NotebookNode) -> nbformat.NotebookNode:
+    """Every widget view (ipywidgets) as text, and the notebook's widget state dropped, in place.
+
+    myst-nb loads the widget manager from a CDN for a notebook that stores widget state and draws each view
+    from that state; offline the view is an empty area. So a live widget of `interact` or `sliders.live` (its
+    box has the class `widget-interact`) becomes the note `WIDGET_NOTE`, and any other widget (a tqdm progress
+    bar) the text of its final state (`_widget_text`; its own text/plain is the state it was first drawn in).
+    Without the state, no page loads the widget manager.
+    """
+    import nbformat
+
+    state = nb.metadata.get("widgets", {}).get(WIDGET_STATE, {}).get("state", {})
+
+    def as_text(out):
+        view = out.get("data", {}).get(WIDGET_VIEW)
+        if view is None:
+            return out
+        model = state.get(view.get("model_id"), {})
+        interactive = ("widget-interact" in model.get("state", {}).get("_dom_classes", [])
+                       or str(out["data"].get("text/plain", "")).startswith("interactive("))
+        if interactive:
+            return nbformat.v4.new_output("display_data", data={"text/markdown": WIDGET_NOTE, "text/plain": WIDGET_NOTE})
+        text = _widget_text(state, view.get("model_id")) or str(out["data"].get("text/plain", ""))
+        return nbformat.v4.new_output("display_data", data={"text/plain": text})
+
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            cell.outputs = [as_text(o) for o in cell.get("outputs", [])]
+    nb.metadata.pop("widgets", None)
+    return nb
+
+
 def _fence(text: str, char: str = "`", minimum: int = 3) -> str:
     """A fence of `char` (backtick or colon) longer than any run of it inside `text`."""
     longest = max((len(m) for m in re.findall(re.escape(char) + "+", text)), default=0)
@@ -349,7 +408,7 @@ def prepare_chapters(book_dir: Path, notebook_dir: Path, fast: bool, timeout: in
         start = time.perf_counter()
         nb = execute_chapter(path, fast, timeout)
         seconds = time.perf_counter() - start
-        book_nb = exercise_blocks(text_tables(nb), f"ch{path.name[:2]}")
+        book_nb = exercise_blocks(text_tables(widget_notes(nb)), f"ch{path.name[:2]}")
         nbformat.write(book_nb, out_dir / path.name)
         count = sum(is_exercise(c) for c in nb.cells)
         print(f"{path.name}: executed in {seconds:.1f} s, {count} exercises", flush=True)
@@ -360,7 +419,7 @@ def prepare_chapters(book_dir: Path, notebook_dir: Path, fast: bool, timeout: in
 def build_book(
     book_dir: Path = BOOK_DIR, notebook_dir: Path = NOTEBOOK_DIR, fast: bool = False, timeout: int = 1800
 ) -> Path:
-    """Steps 1-3 of the module docstring -> the folder of the HTML pages (`book_dir/_build/html`)."""
+    """Steps 1-5 of the module docstring -> the folder of the HTML pages (`book_dir/_build/html`)."""
     book_dir = Path(book_dir)
     for name in ("_config.yml", "_toc.yml"):
         if not (book_dir / name).is_file():

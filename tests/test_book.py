@@ -12,6 +12,9 @@ build records its smallest font, `dacsac_lite.book.figure_fonts`). With a headle
 (`chromium`; `/work/shared/tools/screenshot.sh` installs one), every chapter page is also opened at
 1280 x 800: no display equation wider than its room, no table wider than the text column, no printed
 output running past its box, and no table printed as text that would wrap.
+
+Sliders (issue 19): no page holds a widget view or the widget manager's script (offline its area stays empty);
+each live widget shows a note instead, and each figure of `sliders.render_states` is on its page.
 """
 
 from __future__ import annotations
@@ -199,6 +202,34 @@ def test_text_tables_become_html_tables():
     assert book.text_tables(nb).cells[0].outputs[0].text == "no table here\n----------\n"
 
 
+def test_widgets_become_text_and_the_widget_state_goes():
+    def view(model_id, text):
+        return nbformat.v4.new_output("display_data", data={
+            "text/plain": text, book.WIDGET_VIEW: {"version_major": 2, "version_minor": 0, "model_id": model_id}})
+
+    nb = _notebook(("code", "show_static()"), ("code", "sliders.live(draw, controls)"), ("code", "trainer.fit()"))
+    nb.cells[0].outputs = [nbformat.v4.new_output("stream", text="IoU 0.42\n"),
+                           nbformat.v4.new_output("display_data", data={"image/png": "iVBOR"})]
+    nb.cells[1].outputs = [view("live", "interactive(children=(FloatSlider(value=30.0),))")]
+    nb.cells[2].outputs = [view("bar", "phase 1:   0%|          | 0/4 [00:00<?, ?it/s]")]  # tqdm: its first state
+    state = {  # a tqdm bar at its end: HBox(HTML, FloatProgress, HTML)
+        "live": {"model_name": "VBoxModel", "state": {"_dom_classes": ["widget-interact"], "children": []}},
+        "bar": {"model_name": "HBoxModel", "state": {"children": ["IPY_MODEL_l", "IPY_MODEL_p", "IPY_MODEL_r"]}},
+        "l": {"model_name": "HTMLModel", "state": {"value": "phase\u20071:\u2007100%"}},
+        "p": {"model_name": "FloatProgressModel", "state": {"min": 0.0, "max": 4.0, "value": 4.0}},
+        "r": {"model_name": "HTMLModel", "state": {"value": "\u20074/4\u2007[00:03&lt;00:00]"}},
+    }
+    nb.metadata["widgets"] = {book.WIDGET_STATE: {"state": state, "version_major": 2, "version_minor": 0}}
+    out = book.widget_notes(nb)
+    assert [o.output_type for o in out.cells[0].outputs] == ["stream", "display_data"]  # the static figure stays
+    (note,) = out.cells[1].outputs
+    assert note.data["text/markdown"] == book.WIDGET_NOTE and book.WIDGET_VIEW not in note.data
+    (bar,) = out.cells[2].outputs
+    assert bar.data == {"text/plain": "phase 1: 100%|##########| 4/4 [00:03<00:00]"}
+    assert "widgets" not in out.metadata  # no state: myst-nb loads no widget manager from a CDN
+    nbformat.validate(out)
+
+
 def test_figures_record_their_smallest_font(monkeypatch, tmp_path):
     import io
 
@@ -354,6 +385,33 @@ def test_built_book_has_no_raw_markdown_and_no_tiny_figure_text(html_dir):
         page = html_dir / "chapters" / f"{chapter.stem}.html"
         problems += prose_problems(page.name, page.read_text())
         problems += small_figure_fonts(BOOK / "chapters" / chapter.name)
+    assert not problems, "\n".join(problems)
+
+
+WIDGET_TRACES = re.compile(r"html-manager|embed-amd|widget-view\+json|widget-state\+json")  # views, their state, the CDN
+LIVE_WIDGET = re.compile(r"\b(?:sliders\.live|widgets\.interact|widgets\.interactive|interact)\(")
+NOTE_TEXT = "this cell shows sliders that redraw the figure"  # in book.WIDGET_NOTE
+
+
+@needs_book
+def test_built_book_shows_sliders_as_static_figures_and_no_empty_widget_area(html_dir):
+    assert NOTE_TEXT in book.WIDGET_NOTE
+    problems = []
+    for chapter in CHAPTERS:
+        page = (html_dir / "chapters" / f"{chapter.stem}.html").read_text()
+        found = WIDGET_TRACES.search(page)
+        if found:
+            problems.append(f"{chapter.stem}: {found.group(0)!r} on the page, a widget area that stays empty offline")
+        cells = [c for c in nbformat.read(BOOK / "chapters" / chapter.name, as_version=4).cells if c.cell_type == "code"]
+        live = sum(bool(LIVE_WIDGET.search(c.source)) for c in cells)
+        parser = _Outputs()
+        parser.feed(page)
+        notes = sum(NOTE_TEXT in " ".join(o.split()) for o in parser.outputs)
+        if notes != live:
+            problems.append(f"{chapter.stem}: {live} live widgets, {notes} notes in their place")
+        for c in cells:
+            if "sliders.render_states(" in c.source and not any("image/png" in o.get("data", {}) for o in c.outputs):
+                problems.append(f"{chapter.stem} cell {c.get('id')}: render_states drew no figure")
     assert not problems, "\n".join(problems)
 
 
