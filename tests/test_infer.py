@@ -23,7 +23,8 @@ from dacsac_lite.train.trainer import build_model
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data_samples" / "synthetic"
 SEQ = SAMPLE / fmt.read_split(SAMPLE, "val")[0]
-PRETRAINED = sorted((ROOT / "data_samples" / "checkpoints").glob("*.pt"))
+# the checkpoint trained through phases 1-3 (kitti_mini_lite.pt, phase 1 only, has no residual branch to test)
+PRETRAINED = sorted((ROOT / "data_samples" / "checkpoints").glob("synthetic_*.pt"))
 FRAMES = 3
 NET_H, NET_W = 64, 208  # network size of the test checkpoint (the sample is 128 x 416)
 

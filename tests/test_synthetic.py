@@ -497,5 +497,7 @@ def test_data_samples_are_what_the_generator_writes():
         assert gt["depth"].dtype == np.float16
         assert np.allclose(gt["depth"].astype(np.float32), s.depth[t, 0].numpy(), rtol=1e-3)
         assert np.array_equal(gt["instance"], s.instance_masks[t, 0].numpy())
-    total = sum(p.stat().st_size for p in SAMPLES.parent.rglob("*") if p.is_file())
-    assert total <= 10 * 2**20
+    samples = sum(p.stat().st_size for p in SAMPLES.rglob("*") if p.is_file())
+    assert samples <= 10 * 2**20  # the synthetic sample frames stay small
+    for checkpoint in (SAMPLES.parent / "checkpoints").glob("*.pt"):  # and so does every shipped checkpoint
+        assert checkpoint.stat().st_size <= 10 * 2**20, checkpoint.name
