@@ -82,6 +82,29 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
       raises the IoU to 0.26-0.36, the best self-supervised so far, at the price of a larger EPE ratio with a 5
       (the refined vector it pulls to is shorter than the truth); still far from 0.6. Longer, a 5 does not hold
       (n1_p3_attract5_800): +200 0.54 0.81 0.37  +400 0.59 0.86 0.30  +600 0.73 0.81 0.28  +800 0.85 0.43 0.13.
+    from the R phase-2 checkpoint, phase 3 R with `loss.ms_norm` l1 (L_ms an edge-aware total variation, new;
+    weight lambda_ms of phase 3 as named; the paper's Eq. 7 squares the gradient):
+        l1, ms 4 (the 0.05 rule)  +100: 0.41 0.84 0.28  +200: 0.47 0.78 0.27  +400: 0.46 0.75 0.29  +600: 0.53 0.64 0.29
+                                  (best +550: 0.34 0.83 0.35)
+        l1, ms 10                 +100: 0.44 0.74 0.35  +200: 0.48 0.73 0.34  +400: 0.56 0.79 0.36  +600: 0.63 0.71 0.36
+        l1, ms 20                 +100: 0.59 0.75 0.31  +200: 0.61 0.65 0.38  +400: 0.74 0.71 0.38  +600: 0.70 0.84 0.36
+        l1, ms 4, train.lr 1e-4   +100: 0.43 0.84 0.25  +200: 0.39 0.86 0.28  +400: 0.40 0.86 0.28  +600: 0.37 0.84 0.30
+        l1, ms 10, train.lr 1e-4  +100: 0.50 0.84 0.24  +200: 0.46 0.83 0.28  +400: 0.50 0.77 0.30  +600: 0.49 0.76 0.32
+        l1, ms 10, lambda_mr 1.0, train.lr 1e-4
+                                  +100: 0.64 0.77 0.27  +200: 0.57 0.81 0.30  +400: 0.53 0.83 0.33  +600: 0.50 0.84 0.35
+        l1, ms 4 + csac_attract 5 +100: 0.73 0.79 0.21  +200: 0.98 0.22 0.01 (collapsed; stopped)
+      the paper's L_ms (Eq. 7) at train.lr 1e-4, the same start (n1_p3_lr1e-4), the row to compare the lr 1e-4
+      rows with:                  +100: 0.42 0.83 0.22  +200: 0.39 0.85 0.24  +400: 0.37 0.86 0.23  +600: 0.37 0.85 0.24
+      phase 2 R with l1 ms 4 from a zero field (n1_msl1_4_400_200): 200: 0.98 0.42 0.00 (R alone: 0.84 0.60 0.11;
+      the TV holds the field at zero; stopped): the l1 term belongs to phase 3, on a field that already moves.
+      --diagnose: l1 ms 4 lr 1e-4 car cosine 0.997, |v| ratio 0.66, inlier share 0.34 (the paper's L_ms after
+      the same schedule: 0.995, 0.68, 0.17): twice the car's pixels on one vector, the mean vector as good.
+      l1 ms 10 + lambda_mr 1.0, lr 1e-4: cosine 0.996, |v| ratio 0.94, inlier share 0.48: Eq. 5 pushes the
+      foreground back up to the refined magnitude that the total variation shrinks, and the variation keeps
+      Eq. 5 from blowing the field up as it does alone (lambda_mr 1.0 without it: EPE ratio 0.96).
+      l1 ms 20: cosine 0.995, inlier share 0.56 (the supervised 3000-step fit's 0.58) but |v| ratio 0.16: the
+      total variation shrinks the vector (at the truth it costs 0.0023 x lambda_ms, against L_p's gain of 0.028
+      from no motion to the truth (`--profile`): above lambda_ms ~ 10 no motion is the cheaper field).
     rung 3, the demo's schedule (250 + 100 + 50), R + csac_attract 5 (n3_demo_recipe_attract5): end of phase 2
       1.00 0.27 0.06 (step 350), after phase 3 1.02 -0.14 0.55 (Otsu 0.33, box 0.62, true field 0.59; depth
       AbsRel 0.32): the IoU passes the Otsu foreground while the field points the wrong way. A rigid field per
