@@ -92,6 +92,15 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
         l1, ms 10, train.lr 1e-4  +100: 0.50 0.84 0.24  +200: 0.46 0.83 0.28  +400: 0.50 0.77 0.30  +600: 0.49 0.76 0.32
         l1, ms 10, lambda_mr 1.0, train.lr 1e-4
                                   +100: 0.64 0.77 0.27  +200: 0.57 0.81 0.30  +400: 0.53 0.83 0.33  +600: 0.50 0.84 0.35
+          then 600 more steps (--init its last.pt; n1_p3_msl1_10_mr1_lr1e-4_cont)
+                                  +800: 0.43 0.87 0.37  +1000: 0.39 0.88 0.38  +1200: 0.36 0.84 0.40
+          (--diagnose after +1200: car cosine 0.995, |v| ratio 0.85, inlier share 0.57 -- the supervised
+          3000-step fit's 0.58 -- with the IoU still 0.40 against its 0.54: 33 % of the inliers around a car
+          are not the car, against 4 % for the supervised field (cars without inliers: 15 % and 19 %): the
+          car's vector spreads over the road under and beside it, where the depth edge is weak)
+        l1, ms 20, lambda_mr 2.0, train.lr 1e-4
+                                  +100: 1.09 0.33 0.30  +200: 1.26 0.01 0.47  +300: 1.10 -0.13 0.52 (stopped at +350):
+                                  a rigid field the wrong way (the IoU does not see the direction)
         l1, ms 4 + csac_attract 5 +100: 0.73 0.79 0.21  +200: 0.98 0.22 0.01 (collapsed; stopped)
       the paper's L_ms (Eq. 7) at train.lr 1e-4, the same start (n1_p3_lr1e-4), the row to compare the lr 1e-4
       rows with:                  +100: 0.42 0.83 0.22  +200: 0.39 0.85 0.24  +400: 0.37 0.86 0.23  +600: 0.37 0.85 0.24
@@ -105,6 +114,9 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
       l1 ms 20: cosine 0.995, inlier share 0.56 (the supervised 3000-step fit's 0.58) but |v| ratio 0.16: the
       total variation shrinks the vector (at the truth it costs 0.0023 x lambda_ms, against L_p's gain of 0.028
       from no motion to the truth (`--profile`): above lambda_ms ~ 10 no motion is the cheaper field).
+    rung 3, the demo's schedule, R + ms_norm l1, lambda_ms 10, lambda_mr 1.0 in phase 3 (lr 5e-4, the demo's;
+      n3_demo_recipe_msl1_10_mr1): end of phase 2 0.99 0.26 0.01, after phase 3 1.21 -0.13 0.26 (Otsu 0.33; depth
+      AbsRel 0.34): the rung-1 gain does not reach the full pipeline, whose depth is the limit (below).
     rung 3, the demo's schedule (250 + 100 + 50), R + csac_attract 5 (n3_demo_recipe_attract5): end of phase 2
       1.00 0.27 0.06 (step 350), after phase 3 1.02 -0.14 0.55 (Otsu 0.33, box 0.62, true field 0.59; depth
       AbsRel 0.32): the IoU passes the Otsu foreground while the field points the wrong way. A rigid field per
@@ -313,19 +325,30 @@ def profile(root: Path, out: Path, overrides: list[str], phase: int = 3) -> dict
     return table
 
 
+def inliers_not_car(inliers: torch.Tensor, car: torch.Tensor, margin: float = 0.1) -> float:
+    """Share of the inliers [H,W] inside the car's [H,W] tight box (grown by `margin` a side) that are not the car."""
+    ys, xs = car.nonzero(as_tuple=True)
+    dy, dx = int(margin * (ys.max() - ys.min() + 1)), int(margin * (xs.max() - xs.min() + 1))
+    window = (slice(max(int(ys.min()) - dy, 0), int(ys.max()) + dy + 1), slice(max(int(xs.min()) - dx, 0), int(xs.max()) + dx + 1))
+    hits = inliers[window]
+    return float((hits & ~car[window]).sum() / hits.sum().clamp_min(1))
+
+
 def diagnose(cfg, checkpoint: Path) -> dict:
     """Where a trained field loses the moving-object IoU, on the validation snippets (pair (t+1, t)).
 
     Per moving car (with a box): the cosine and magnitude ratio of its mean predicted vector against its mean
     true vector, and the share of its pixels that are CSAC inliers (score > 0.5 under its box's best fg
-    hypothesis). Per box pixel: the share of the Otsu foreground that is not a car (road under the car, which
+    hypothesis), the share of the inliers around the car (its tight box grown 10 % a side) that are not the car,
+    and the share of moving cars with almost none (< 5 %: their box's consensus went to another
+    vector, e.g. the road's). Per box pixel: the share of the Otsu foreground that is not a car (road under the car, which
     L_mr's fg term pushes up), and the share of fg / bg pixels where Eq. 5's gradient is alive
     (alpha p (1 - p) > 0.3 of d penalty / d gap; the sigmoid is flat elsewhere) and where it is saturated (gap > 0.5).
     A pixel in two boxes takes the union Otsu mask (`CSACResult.fg_mask`): an approximation where boxes overlap.
     """
     trainer = Trainer(cfg, init=checkpoint)
     model, o = trainer.model.eval(), cfg.loss
-    cars: dict[str, list[float]] = {"cosine": [], "magnitude_ratio": [], "inlier_share": []}
+    cars: dict[str, list[float]] = {"cosine": [], "magnitude_ratio": [], "inlier_share": [], "inliers_not_car": []}
     px_stats: dict[str, list[torch.Tensor]] = {k: [] for k in ("fg_not_car", "fg_alive", "fg_saturated", "bg_alive", "bg_saturated")}
     with torch.no_grad():
         for batch in trainer.validation_batches():
@@ -344,6 +367,7 @@ def diagnose(cfg, checkpoint: Path) -> dict:
                     cars["cosine"].append(float(torch.nn.functional.cosine_similarity(p, g, dim=0)))
                     cars["magnitude_ratio"].append(float(p.norm() / g.norm().clamp_min(1e-6)))
                     cars["inlier_share"].append(float((result.inlier_map[b, 0][car] > 0.5).float().mean()))
+                    cars["inliers_not_car"].append(inliers_not_car(result.inlier_map[b, 0] > 0.5, car))
             B, _, H, W = residual.shape
             px = box_pixels(boxes, H, W, residual.device)
             m = magnitude(residual.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel])
@@ -357,6 +381,7 @@ def diagnose(cfg, checkpoint: Path) -> dict:
                 px_stats[f"{name}_saturated"].append((gap > 0.5).float())
     summary = {f"car_{k}_median": round(float(torch.tensor(v).median()), 3) for k, v in cars.items()}
     summary.update({k: round(float(torch.cat(v).mean()), 3) for k, v in px_stats.items()})
+    summary["car_without_inliers"] = round(float((torch.tensor(cars["inlier_share"]) < 0.05).float().mean()), 3)
     summary["moving_cars"] = len(cars["cosine"])
     return summary
 
