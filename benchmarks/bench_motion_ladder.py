@@ -94,6 +94,9 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
                                   +100: 0.64 0.77 0.27  +200: 0.57 0.81 0.30  +400: 0.53 0.83 0.33  +600: 0.50 0.84 0.35
           then 600 more steps (--init its last.pt; n1_p3_msl1_10_mr1_lr1e-4_cont)
                                   +800: 0.43 0.87 0.37  +1000: 0.39 0.88 0.38  +1200: 0.36 0.84 0.40
+          and 600 more (n1_p3_msl1_10_mr1_lr1e-4_cont2)
+                                  +1400: 0.40 0.74 0.41  +1600: 0.38 0.84 0.42  +1800: 0.37 0.79 0.43
+                                  (the field still gains slowly: IoU 0.42-0.46 over the last 200 steps)
           (--diagnose after +1200: car cosine 0.995, |v| ratio 0.85, inlier share 0.57 -- the supervised
           3000-step fit's 0.58 -- with the IoU still 0.40 against its 0.54: 33 % of the inliers around a car
           are not the car, against 4 % for the supervised field (cars without inliers: 15 % and 19 %): the
