@@ -97,6 +97,10 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
           and 600 more (n1_p3_msl1_10_mr1_lr1e-4_cont2)
                                   +1400: 0.40 0.74 0.41  +1600: 0.38 0.84 0.42  +1800: 0.37 0.79 0.43
                                   (the field still gains slowly: IoU 0.42-0.46 over the last 200 steps)
+          from the +1200 weights, 300 steps with lambda_mp 0.5 / 1.0 instead of 0.17 (n1_cont_mp0.5, n1_cont_mp1.0;
+          to keep the field off the road): +300 0.35 0.86 0.39 / 0.36 0.86 0.38 (0.17: 0.37 0.85 0.40); with 1.0
+          the inliers around a car that are not the car stay at 0.34 while the car's vector shrinks (|v| ratio
+          0.62): sparsity does not separate the car from the road under it. Not kept.
           (--diagnose after +1200: car cosine 0.995, |v| ratio 0.85, inlier share 0.57 -- the supervised
           3000-step fit's 0.58 -- with the IoU still 0.40 against its 0.54: 33 % of the inliers around a car
           are not the car, against 4 % for the supervised field (cars without inliers: 15 % and 19 %): the
