@@ -192,7 +192,7 @@ from pathlib import Path
 
 import torch
 
-from dacsac_lite.csac import box_pixels, magnitude
+from dacsac_lite.csac import box_pixels, contrastive_penalty, magnitude
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.synthetic import write_dataset
 from dacsac_lite.objective import objective, objective_profile
@@ -377,13 +377,14 @@ def diagnose(cfg, checkpoint: Path) -> dict:
                     cars["inliers_not_car"].append(inliers_not_car(result.inlier_map[b, 0] > 0.5, car))
             B, _, H, W = residual.shape
             px = box_pixels(boxes, H, W, residual.device)
-            m = magnitude(residual.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel])
+            v = residual.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel]
+            m = magnitude(v)
             fg = result.fg_mask.reshape(-1)[px.pixel]
             px_stats["fg_not_car"].append((instance.reshape(-1)[px.pixel] == 0)[fg].float())
             for name, sel, m_bar, sign in (("fg", fg, result.fg_motion, 1.0), ("bg", ~fg, result.bg_motion, -1.0)):
                 bar = magnitude(m_bar)[px.box][sel]
                 gap = (sign * (bar - m[sel]) / bar.clamp_min(o.csac_eps)).clamp_min(0)
-                s = torch.sigmoid(o.csac_alpha * (gap - o.csac_beta))
+                s = contrastive_penalty(v[sel], bar, sign > 0, o.csac_alpha, o.csac_beta, o.csac_eps)  # Eq. 5
                 px_stats[f"{name}_alive"].append((o.csac_alpha * s * (1 - s) > 0.3).float())
                 px_stats[f"{name}_saturated"].append((gap > 0.5).float())
     summary = {f"car_{k}_median": round(float(torch.tensor(v).median()), 3) for k, v in cars.items()}

@@ -52,6 +52,7 @@ from dacsac_lite.csac_kernels import (
     otsu_foreground,
     penalty_sides,
     refine,
+    relative_denominator,
     set_blocks,
     vector_index,
 )
@@ -91,10 +92,7 @@ def relative_l1(v_h: torch.Tensor, v_q: torch.Tensor, eps: float = EPS, relative
     >>> relative_l1(v_h, torch.tensor([1.0, 0.01, 2.0]), relative_floor=0.3)  # that axis divided by 0.3 |v_h|
     tensor(0.0149)
     """
-    denominator = v_h.abs()
-    if relative_floor > 0:
-        denominator = torch.maximum(denominator, relative_floor * magnitude(v_h)[..., None])
-    return ((v_h - v_q).abs() / denominator.clamp_min(eps)).sum(-1)
+    return ((v_h - v_q).abs() / relative_denominator(v_h, eps, relative_floor)).sum(-1)
 
 
 def contrastive_penalty(

@@ -61,6 +61,17 @@ def scaled_inlier_score(ax: torch.Tensor, alpha: float, beta: float) -> torch.Te
     return torch.rsub(ax, alpha * beta).clamp_(-SIGMOID_LIMIT, SIGMOID_LIMIT).sigmoid_()
 
 
+def relative_denominator(v_h: torch.Tensor, eps: float, relative_floor: float = 0.0) -> torch.Tensor:
+    """Eq. 3's per-axis denominator `max(|v_h|, relative_floor * ||v_h||, eps)`: [...,3] -> [...,3].
+
+    `relative_floor` 0 is the paper's `|v_h|` (floored at `eps`); see `csac.relative_l1`.
+    """
+    denominator = v_h.abs()
+    if relative_floor > 0:
+        denominator = torch.maximum(denominator, relative_floor * magnitude(v_h)[..., None])
+    return denominator.clamp_min(eps)
+
+
 def scaled_relative_l1(
     v_h: torch.Tensor, v_q: torch.Tensor, eps: float, scale: float, relative_floor: float = 0.0
 ) -> torch.Tensor:
@@ -69,10 +80,7 @@ def scaled_relative_l1(
     Each axis is multiplied by `scale` times the reciprocal of its denominator, computed once per hypothesis
     (`v_h` is the small side of the broadcast), and the three axes are summed in place (no temporary).
     """
-    denominator = v_h.abs()
-    if relative_floor > 0:
-        denominator = torch.maximum(denominator, relative_floor * magnitude(v_h)[..., None])
-    inverse_scale = denominator.clamp_min(eps).reciprocal().mul_(scale)
+    inverse_scale = relative_denominator(v_h, eps, relative_floor).reciprocal().mul_(scale)
     x = (v_h[..., 0] - v_q[..., 0]).abs_().mul_(inverse_scale[..., 0])
     for a in (1, 2):
         x.addcmul_((v_h[..., a] - v_q[..., a]).abs_(), inverse_scale[..., a])  # in place: no temporary
