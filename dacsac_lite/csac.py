@@ -144,11 +144,15 @@ class CSACResult:
 
 
 def _check_inputs(
-    residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], num_hypotheses: int | None
+    residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], num_hypotheses: int | None,
+    fg_weight: torch.Tensor | None = None,
 ) -> None:
-    """residual [B,3,H,W] and depth [B,1,H,W], finite floats; boxes a list of B; num_hypotheses None or >= 1."""
+    """residual [B,3,H,W] and depth [B,1,H,W], finite floats; boxes a list of B; num_hypotheses None or >= 1;
+    fg_weight None or [B,1,H,W]."""
     dims = check_shape(residual, "B,3,H,W", "residual")
     check_shape(depth, "B,1,H,W", "depth", dims)
+    if fg_weight is not None:
+        check_shape(fg_weight, "B,1,H,W", "fg_weight", dims)
     B = dims["B"]
     if not residual.is_floating_point() or not depth.is_floating_point():
         raise ValueError("residual and depth must be floating-point tensors")
@@ -187,6 +191,7 @@ def algorithm1(
     generator: torch.Generator | None = None,
     eps: float = EPS,
     relative_floor: float = 0.0,
+    fg_weight: torch.Tensor | None = None,
 ) -> CSACResult:
     """Algorithm 1 and Eq. 5 as the paper writes them, one box, one set, one hypothesis at a time -> CSACResult.
 
@@ -209,7 +214,7 @@ def algorithm1(
     >>> round(float(result.loss), 4)  # every vector at its set's refined motion: 1 - sigmoid(alpha beta) each
     0.0025
     """
-    _check_inputs(residual, depth, boxes, num_hypotheses)
+    _check_inputs(residual, depth, boxes, num_hypotheses, fg_weight)
     B, _, H, W = residual.shape
     windows = _box_windows(boxes, H, W)
     K, device = len(windows), residual.device
@@ -245,6 +250,8 @@ def algorithm1(
                         S_max, hypothesis[s] = S_i, v_h  # line 13
                         refined[s] = (S[:, None] * V_set).sum(0) / S.sum() if S_i > 0 else v_h  # line 14: RefineVec
             penalty = contrastive_penalty(V_set, magnitude(refined[s]), is_fg, alpha, beta, eps)  # line 17: Eq. 5
+            if is_fg and fg_weight is not None:
+                penalty = penalty * fg_weight[b, 0, v0:v1, u0:u1].reshape(-1)[members]
             total = total + penalty.sum()
         with torch.no_grad():  # §4.4: every pixel of the box scored under its best fg hypothesis
             box_map = inlier_score(relative_l1(hypothesis[k], V, eps, relative_floor), alpha, beta)
@@ -278,13 +285,16 @@ def csac_loss(
     eps: float = EPS,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
     relative_floor: float = 0.0,
+    fg_weight: torch.Tensor | None = None,
 ) -> CSACResult:
     """Algorithm 1 on every box of the batch at once, and Eq. 5 summed over fg and bg, per box pixel (L_mr).
 
     residual [B,3,H,W] (object motion field), depth [B,1,H,W], boxes: list of B tensors [N,4] (x1, y1, x2, y2).
     `num_hypotheses`: random hypotheses per set (drawn with `generator`), `None` = every vector (exhaustive,
     deterministic, ties to the lowest index); default `DEFAULT_NUM_HYPOTHESES`. `eps`: see `EPS`.
-    `relative_floor`: see `relative_l1` (0 = the paper's Eq. 3). `chunk_size`: score entries computed at a
+    `relative_floor`: see `relative_l1` (0 = the paper's Eq. 3). `fg_weight` [B,1,H,W] (a departure,
+    `loss.mr_gate`; None = the paper): Eq. 5's foreground term of each pixel times its weight (e.g. 0 where
+    the residual does not explain the image better than the ego-motion alone). `chunk_size`: score entries computed at a
     time (memory, not the result). The hypothesis search runs without gradient; `loss` is differentiable in
     `residual` (not in depth: Otsu's split is a hard decision), and is 0 but attached to `residual` when no
     box has a pixel. Equal to `algorithm1` with the same arguments (and generator state).
@@ -297,7 +307,7 @@ def csac_loss(
     >>> result.fg_motion, result.bg_motion, round(float(result.loss), 4)
     (tensor([[0., 0., 1.]]), tensor([[0., 0., 0.]]), 0.0025)
     """
-    _check_inputs(residual, depth, boxes, num_hypotheses)
+    _check_inputs(residual, depth, boxes, num_hypotheses, fg_weight)
     B, _, H, W = residual.shape
     px = box_pixels(boxes, H, W, residual.device)
     blocks = set_blocks(otsu_foreground(depth.reshape(-1).index_select(0, px.pixel), px), px)  # lines 3-5
@@ -320,7 +330,8 @@ def csac_loss(
         # the inlier map scores every pixel under its box's fg hypothesis: fg blocks have it, bg blocks are scored
         bg_score = block_scores(q[nfg:], present[nfg:], best[blocks.set_of[nfg:] - K], alpha, beta, eps, relative_floor)
     sides = penalty_sides(magnitude(refined)[blocks.set_of][:, None], (blocks.set_of < K)[:, None], eps)
-    loss = PenaltySum.apply(residual, index, q, *sides, present, alpha, beta) / max(P, 1)  # line 17, Eq. 5
+    weight = present if fg_weight is None else torch.cat([present[:nfg] * fg_weight.detach().reshape(-1)[blocks.pixel[:nfg]], present[nfg:]])
+    loss = PenaltySum.apply(residual, index, q, *sides, weight, alpha, beta) / max(P, 1)  # line 17, Eq. 5
     inlier_map = residual.new_zeros(B * H * W)
     inlier_map.scatter_reduce_(0, blocks.pixel[:nfg].reshape(-1), own[:nfg].reshape(-1), "amax")
     inlier_map.scatter_reduce_(0, blocks.pixel[nfg:].reshape(-1), bg_score.reshape(-1), "amax")

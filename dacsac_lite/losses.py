@@ -319,13 +319,15 @@ def height_prior_loss(
 
 
 def motion_regularization_loss(
-    residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], attract: float = 0.0, **csac_options
+    residual: torch.Tensor, depth: torch.Tensor, boxes: list[torch.Tensor], attract: float = 0.0,
+    fg_weight: torch.Tensor | None = None, **csac_options
 ) -> torch.Tensor:
     """L_mr (§3.3, Eq. 5): CSAC on the residual field [B,3,H,W] in the boxes, with depth [B,1,H,W] -> scalar.
 
     `csac_options` go to `dacsac_lite.csac.csac_loss` (alpha, beta, num_hypotheses, generator, ...).
     `attract` > 0 (a departure, `loss.csac_attract`): plus `attract` times `attraction_loss`, which pulls each
     box's foreground to its refined vector (Eq. 5's sigmoid passes no gradient far from the refined magnitude).
+    `fg_weight` [B,1,H,W] (a departure, `loss.mr_gate`): Eq. 5's foreground term per pixel times it (`csac_loss`).
 
     >>> depth = torch.full((1, 1, 4, 4), 10.0)
     >>> depth[..., 1:3, 1:3] = 2.0  # a near object in the middle of the box
@@ -335,7 +337,7 @@ def motion_regularization_loss(
     >>> round(float(loss), 4)  # every pixel at its set's refined motion: the floor 1 - sigmoid(30 x 0.2) each
     0.0025
     """
-    result = csac_loss(residual, depth, boxes, **csac_options)
+    result = csac_loss(residual, depth, boxes, fg_weight=fg_weight, **csac_options)
     if attract <= 0:
         return result.loss
     return result.loss + attract * attraction_loss(residual, result, boxes, csac_options.get("eps", CSAC_EPS))

@@ -33,10 +33,12 @@ from dacsac_lite.losses import (
     sample_at,
     smoothness_loss,
 )
+from dacsac_lite.geometry import inverse_warp
 from dacsac_lite.pipeline import PipelineOutput, _frames, gt_residual_overrides, oracle_overrides
 
 LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
 MOTION_NORMALIZATIONS = ("none", "translation")
+MR_GATES = ("none", "photometric")  # loss.mr_gate: which pixels Eq. 5's foreground term acts on
 
 
 @dataclass
@@ -64,6 +66,10 @@ class LossOptions:
       vector without Eq. 5's saturation; 0 is the paper's L_mr);
     - `ms_norm`: "l2" (Eq. 7) or "l1": L_ms on the absolute weighted gradient (`losses.motion_smoothness_loss`;
       piecewise-constant fields, one vector per object, cost less than under the square);
+    - `mr_gate`: "none" (Eq. 5 on every box pixel) or "photometric": Eq. 5's foreground term only where the
+      final warp fits the target better than the ego-motion warp alone (`auto_mask` with the rigid warp as
+      the reference): a pixel whose motion the image does not show (the road under a car, a parked car) is
+      not pushed up to its box's refined motion;
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
       steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
@@ -83,6 +89,7 @@ class LossOptions:
     photometric_blur: list[float] = field(default_factory=list)
     motion_normalization: str = "none"
     ms_norm: str = "l2"
+    mr_gate: str = "none"
     ramp_steps: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -118,6 +125,8 @@ def check_loss_options(o: LossOptions) -> None:
         raise ValueError(f"loss.photometric_blur must list positive standard deviations (pixels), got {o.photometric_blur}")
     if o.motion_normalization not in MOTION_NORMALIZATIONS:
         raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")
+    if o.mr_gate not in MR_GATES:
+        raise ValueError(f"loss.mr_gate must be one of {MR_GATES}, got {o.mr_gate!r}")
     if o.ms_norm not in MS_NORMS:
         raise ValueError(f"loss.ms_norm must be one of {MS_NORMS}, got {o.ms_norm!r}")
     bad = {k: n for k, n in o.ramp_steps.items() if k not in LOSS_KEYS or not isinstance(n, int) or n < 0}
@@ -148,6 +157,23 @@ def _frame_boxes(batch: Mapping, frames: list[int]) -> list[torch.Tensor]:
         raise KeyError("the batch has no 'boxes' (needed by L_h and L_mr)")
     boxes = batch["boxes"]
     return [boxes[b][s] for s in frames for b in range(len(boxes))]
+
+
+@torch.no_grad()
+def photometric_evidence(outputs: PipelineOutput, gammas: tuple[float, float] = PAPER_GAMMAS) -> torch.Tensor:
+    """1 where a pair's final warp fits its target better than the ego-motion warp alone, else 0 -> [P*B,1,H,W].
+
+    The weight of Eq. 5's foreground term with `loss.mr_gate` "photometric" (a departure): Monodepth2's
+    `auto_mask` with the rigid warp (`inverse_warp` without the residual, the final warp's resampling) as the
+    reference, on the pixels the final warp keeps. Where the residual does not change what the warp sees (a
+    textureless road under a car, motion along the viewing ray of a far car, a zero field) it is 0.
+    """
+    f = outputs.stacked
+    sources, targets = [a for a, _ in outputs.pair_keys], [b for _, b in outputs.pair_keys]
+    K = outputs.K.repeat(len(sources), 1, 1)
+    rigid = inverse_warp(_frames(outputs.images, sources), _frames(outputs.depths, targets), f.T_2_to_1, K).image
+    better = auto_mask(_frames(outputs.images, targets), rigid, f.warped_image, gammas)
+    return (better & f.valid).to(f.residual.dtype)
 
 
 def objective(
@@ -202,8 +228,9 @@ def objective(
         return motion_consistency_loss(f.T_2_to_1, residual, f.T_1_to_2, reverse_residual, f.pixels, mask)
 
     def regularization() -> torch.Tensor:
+        fg_weight = photometric_evidence(outputs, gammas) if options.mr_gate == "photometric" else None
         return motion_regularization_loss(residual, D2, _frame_boxes(batch, targets), attract=options.csac_attract,
-                                          **options.csac_options())
+                                          fg_weight=fg_weight, **options.csac_options())
 
     terms_fn = {
         "p": photometric,

@@ -551,3 +551,32 @@ def test_min_motion_segmentation_zero_field_yields_nothing():
     assert seg[0, 0, 2:6, 2:6].all() and seg.sum() == 16  # box 1 (no motion) adds nothing
     with pytest.raises(ValueError, match="needs the boxes"):
         motion_segmentation(result, min_motion=0.1)
+
+
+def test_fg_weight_by_hand():
+    """`fg_weight` (loss.mr_gate) scales Eq. 5's foreground term pixel by pixel and leaves the background's alone."""
+    depth = torch.full((1, 1, 4, 4), 10.0)
+    depth[..., 1:3, 1:3] = 2.0  # the Otsu foreground: 4 pixels
+    field = torch.zeros(1, 3, 4, 4)
+    field[:, 2, 1:3, 1:3] = 1.0
+    field[:, 2, 1, 1] = 0.5  # one foreground vector half as fast: it pays about 1
+    boxes = [torch.tensor([[0.0, 0.0, 4.0, 4.0]])]
+    slow = 1.0 - _F(0.5)  # its gap (1 - 0.5) / 1 (the refined vector is (0, 0, 1) to 1e-4)
+    weight = torch.ones(1, 1, 4, 4)
+    weight[..., 1, 1] = 0.0
+    for fn in (csac_loss, algorithm1):
+        plain = fn(field, depth, boxes, num_hypotheses=None).loss
+        assert float(plain) == pytest.approx((15 * (1 - F0) + slow) / 16, abs=1e-5)
+        gated = fn(field, depth, boxes, num_hypotheses=None, fg_weight=weight).loss
+        assert float(gated) == pytest.approx(15 * (1 - F0) / 16, abs=1e-5)
+        bg_only = fn(field, depth, boxes, num_hypotheses=None, fg_weight=torch.zeros(1, 1, 4, 4)).loss
+        assert float(bg_only) == pytest.approx(12 * (1 - F0) / 16, abs=1e-5)
+    with pytest.raises(ValueError, match="fg_weight"):
+        csac_loss(field, depth, boxes, fg_weight=torch.ones(1, 1, 4, 5))
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_fg_weight_equals_algorithm1(seed):
+    residual, depth, boxes = _random_case(30 + seed)
+    weight = torch.rand(depth.shape, generator=torch.Generator().manual_seed(seed), dtype=depth.dtype)
+    _assert_matches_algorithm1(residual, depth, boxes, num_hypotheses=None, fg_weight=weight)

@@ -1,14 +1,16 @@
 """Tests of dacsac_lite.objective: the options inside the losses against hand values, and the weight ramp."""
 
 import dataclasses
+import math
 
 import pytest
 import torch
 
 from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_loss, sample_at
-from dacsac_lite.objective import LossOptions, objective, objective_profile, ramped_weights
-from dacsac_lite.pipeline import DacsacModel
+from dacsac_lite.csac import csac_loss
+from dacsac_lite.objective import LossOptions, objective, objective_profile, photometric_evidence, ramped_weights
+from dacsac_lite.pipeline import DacsacModel, gt_residual_overrides
 
 
 @pytest.fixture(scope="module")
@@ -101,3 +103,27 @@ def test_objective_profile_runs_from_no_motion_to_the_truth():
     assert list(profile) == [0.0, 1.0] and set(profile[0.0]) == {"p", "mp"}  # L_mc left out
     assert profile[0.0]["mp"] == 0.0 and profile[1.0]["mp"] > 0  # a zero field is not sparse-penalised
     assert profile[1.0]["p"] < profile[0.0]["p"]  # the true field aligns the moving cars
+
+
+def test_photometric_evidence_gates_the_foreground_term_of_eq5():
+    """loss.mr_gate: Eq. 5's fg term only where the residual warp beats the rigid one (none for a zero field)."""
+    seq = render_sequence(2, 48, 160, seed=3)
+    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
+    given = {"depth": seq.depth[None], "pose": seq.cam_to_world[None]}
+    model = DacsacModel(preset="lite")
+    truth = gt_residual_overrides(seq.residual[None])
+    with torch.no_grad():
+        still = model(batch, overrides={**given, "residual": {k: 0 * v for k, v in truth.items()}}, pairs=list(truth))
+        moved = model(batch, overrides={**given, "residual": truth}, pairs=list(truth))
+    assert not photometric_evidence(still).any()  # the final warp is the rigid warp: never better
+    gate = photometric_evidence(moved)[0, 0].bool()
+    car = seq.residual[0].norm(dim=0) > 0.05  # the truth moves these pixels of frame 0 (the target)
+    near = torch.nn.functional.max_pool2d(car[None].float(), 3, 1, 1)[0].bool()  # SSIM's 3x3 window sees the car
+    assert gate[car].float().mean() > 0.5 and not gate[~near].any()  # a static pixel warps as the rigid warp
+    options = LossOptions(mr_gate="photometric", csac_hypotheses=None)
+    _, gated = objective(still, batch, {"mr": 1.0}, options)
+    result = csac_loss(still.pair(1, 0).residual, still.depths[:, 0], [seq.boxes[0]], num_hypotheses=None)
+    bg = int(result.bg_count.sum())  # a zero field: every vector at its set's refined motion, 1 - F(0) each
+    assert float(gated["mr"]) == pytest.approx((1 - 1 / (1 + math.exp(-6.0))) * bg / result.num_pixels, rel=1e-4)
+    with pytest.raises(ValueError, match="mr_gate"):
+        LossOptions(mr_gate="always")
