@@ -8,7 +8,6 @@ reachable from a config (`loss.<field>` in YAML, `--set loss.<field>=...`).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -39,7 +38,7 @@ from dacsac_lite.pipeline import PipelineOutput, _frames, gt_residual_overrides,
 
 LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
 MOTION_NORMALIZATIONS = ("none", "translation")
-GATES = ("none", "photometric")  # loss.mr_gate, loss.mp_gate: which pixels Eq. 5's fg term and L_mp act on
+MR_GATES = ("none", "photometric")  # loss.mr_gate: which pixels Eq. 5's foreground term acts on
 
 
 @dataclass
@@ -71,8 +70,6 @@ class LossOptions:
       final warp fits the target better than the ego-motion warp alone (`auto_mask` with the rigid warp as
       the reference): a pixel whose motion the image does not show (the road under a car, a parked car) is
       not pushed up to its box's refined motion;
-    - `mp_gate`: "none" (L_mp on every pixel) or "photometric": L_mp only where that evidence is 0 (the field
-      times `1 - photometric_evidence`): motion the image does not ask for is what sparsity removes;
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
       steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
@@ -93,7 +90,6 @@ class LossOptions:
     motion_normalization: str = "none"
     ms_norm: str = "l2"
     mr_gate: str = "none"
-    mp_gate: str = "none"
     ramp_steps: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -129,9 +125,8 @@ def check_loss_options(o: LossOptions) -> None:
         raise ValueError(f"loss.photometric_blur must list positive standard deviations (pixels), got {o.photometric_blur}")
     if o.motion_normalization not in MOTION_NORMALIZATIONS:
         raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")
-    for name in ("mr_gate", "mp_gate"):
-        if getattr(o, name) not in GATES:
-            raise ValueError(f"loss.{name} must be one of {GATES}, got {getattr(o, name)!r}")
+    if o.mr_gate not in MR_GATES:
+        raise ValueError(f"loss.mr_gate must be one of {MR_GATES}, got {o.mr_gate!r}")
     if o.ms_norm not in MS_NORMS:
         raise ValueError(f"loss.ms_norm must be one of {MS_NORMS}, got {o.ms_norm!r}")
     bad = {k: n for k, n in o.ramp_steps.items() if k not in LOSS_KEYS or not isinstance(n, int) or n < 0}
@@ -204,7 +199,6 @@ def objective(
     valid = f.valid & f.ego_valid if options.mask_disoccluded else f.valid
     residual = f.residual
     gammas = tuple(options.gammas)
-    evidence = functools.cache(lambda: photometric_evidence(outputs, gammas))  # the gates' map, computed once
 
     def photometric() -> torch.Tensor:
         mask = valid
@@ -234,7 +228,7 @@ def objective(
         return motion_consistency_loss(f.T_2_to_1, residual, f.T_1_to_2, reverse_residual, f.pixels, mask)
 
     def regularization() -> torch.Tensor:
-        fg_weight = evidence() if options.mr_gate == "photometric" else None
+        fg_weight = photometric_evidence(outputs, gammas) if options.mr_gate == "photometric" else None
         return motion_regularization_loss(residual, D2, _frame_boxes(batch, targets), attract=options.csac_attract,
                                           fg_weight=fg_weight, **options.csac_options())
 
@@ -245,8 +239,7 @@ def objective(
         "h": height,
         "mr": regularization,
         "ms": lambda: motion_smoothness_loss(motion_field, D2, options.tau, options.ms_norm),
-        "mp": lambda: motion_sparsity_loss(
-            motion_field if options.mp_gate == "none" else motion_field * (1 - evidence())),
+        "mp": lambda: motion_sparsity_loss(motion_field),
         "mc": consistency,
     }
     terms = {k: weights[k] * terms_fn[k]() for k in LOSS_KEYS if k in weights}

@@ -125,10 +125,5 @@ def test_photometric_evidence_gates_the_foreground_term_of_eq5():
     result = csac_loss(still.pair(1, 0).residual, still.depths[:, 0], [seq.boxes[0]], num_hypotheses=None)
     bg = int(result.bg_count.sum())  # a zero field: every vector at its set's refined motion, 1 - F(0) each
     assert float(gated["mr"]) == pytest.approx((1 - 1 / (1 + math.exp(-6.0))) * bg / result.num_pixels, rel=1e-4)
-    _, sparse = objective(moved, batch, {"mp": 1.0}, LossOptions(mp_gate="photometric"))
-    field = moved.pair(1, 0).residual
-    assert torch.allclose(sparse["mp"], motion_sparsity_loss(field * ~gate), atol=1e-7)  # L_mp off the evidence
-    assert float(sparse["mp"]) < float(motion_sparsity_loss(field))
-    for name in ("mr_gate", "mp_gate"):
-        with pytest.raises(ValueError, match=name):
-            LossOptions(**{name: "always"})
+    with pytest.raises(ValueError, match="mr_gate"):
+        LossOptions(mr_gate="always")
