@@ -121,9 +121,41 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
       l1 ms 20: cosine 0.995, inlier share 0.56 (the supervised 3000-step fit's 0.58) but |v| ratio 0.16: the
       total variation shrinks the vector (at the truth it costs 0.0023 x lambda_ms, against L_p's gain of 0.028
       from no motion to the truth (`--profile`): above lambda_ms ~ 10 no motion is the cheaper field).
+    from the R phase-2 checkpoint, phase 3 R + l1 ms 10 + lambda_mr 1.0 with `loss.mr_gate` photometric (new:
+    Eq. 5's foreground term only on pixels where the final warp fits the target better than the rigid warp,
+    `objective.photometric_evidence`; the pictures of the ungated field showed the car's vector filling its whole
+    box, road included, and static boxes' fields as large as the moving car's):
+        lr 1e-4 (n1_p3_msl1_10_mr1_lr1e-4_gate)
+                                  +100: 0.43 0.87 0.25  +200: 0.39 0.87 0.30  +400: 0.42 0.80 0.33  +600: 0.44 0.79 0.37
+          (ungated, the same row above: +600 0.50 0.84 0.35); continued 600 more (..._gate_cont):
+                                  +800: 0.40 0.81 0.43  +1000: 0.42 0.82 0.41  +1200: 0.47 0.77 0.42
+          (ungated +800 0.43 0.87 0.37, +1200 0.36 0.84 0.40: the gate reaches the IoU in 600 fewer steps, then
+          plateaus at 0.41-0.43)
+          --diagnose at +600, gated / ungated: |v| ratio 0.68 / 0.94, inlier share 0.47 / 0.48, inliers around a
+          car not the car 0.28 / 0.32, cars without inliers 0.12 / 0.21: fewer boxes lose their consensus to the road
+        lr 1e-4, lambda_mr 2.0    +100: 0.50 0.84 0.27  +200: 0.47 0.86 0.33  +400: 0.47 0.84 0.34  +600: 0.53 0.80 0.37
+        lr 5e-4 (n1_p3_msl1_10_mr1_gate; ungated at this lr: +600 0.63 0.71 0.36)
+                                  +100: 0.40 0.88 0.35  +200: 0.47 0.69 0.40  +300: 0.42 0.78 0.43  +400: 0.49 0.81 0.41
+                                  +500: 0.42 0.83 0.41  +550: 0.52 0.73 0.32  +600: 0.65 0.54 0.42 (best +350: 0.48 0.70 0.45;
+                                  at this lr the field turns away after +500)
+        + `loss.mp_gate` photometric (L_mp only off the evidence), lr 1e-4 (..._gate_mpgate)
+                                  +100: 0.43 0.87 0.26  +200: 0.39 0.87 0.30  +300: 0.37 0.86 0.31  +350: 0.43 0.81 0.33
+                                  (stopped; mr_gate alone +300 0.37 0.87 0.31, +350 0.42 0.81 0.33): no effect, removed
+      `loss.ms_image_edges` (L_ms's weights times exp(-kappa |grad I|), so the field may also change at colour
+      edges; tried, removed): kappa 10 +200 0.61 0.82 0.30, +600 0.66 0.84 0.34; kappa 30 +200 0.72 0.81 0.30
+      (stopped at +300): no IoU gain, a worse EPE ratio.
+      phase 3 R with the gate from a zero field (the paper's L_ms, no phase 2; n1_p3only_gate): 100: 1.01 -0.12
+      0.00 (stopped): with a zero field the evidence is 0 everywhere and Eq. 5's background term holds the field.
+    the <= 600-step schedule with the gate (R phase 2, then phase 3 R + l1 ms 10 + lambda_mr 1.0 + mr_gate, lr 5e-4):
+        400 + 200 (n1_400_200_gate)   400: 0.66 0.81 0.14  500: 0.45 0.86 0.32  550: 0.59 0.79 0.35  600: 0.47 0.77 0.37
+          (without the gate, l1 ms 4: 600 0.58 0.57 0.23; R alone 0.45 0.82 0.18)
+        300 + 300 (n1_300_300_gate)   300: 0.76 0.46 0.16  400: 0.48 0.86 0.32  500: 0.51 0.84 0.36  600: 0.40 0.88 0.36
+          the best 600-step run: EPE ratio and cosine meet the must-show (<= 0.5, >= 0.8), the IoU does not (0.36, 0.6 asked)
     rung 3, the demo's schedule, R + ms_norm l1, lambda_ms 10, lambda_mr 1.0 in phase 3 (lr 5e-4, the demo's;
       n3_demo_recipe_msl1_10_mr1): end of phase 2 0.99 0.26 0.01, after phase 3 1.21 -0.13 0.26 (Otsu 0.33; depth
       AbsRel 0.34): the rung-1 gain does not reach the full pipeline, whose depth is the limit (below).
+      The same with `loss.mr_gate` photometric (n3_demo_recipe_msl1_10_mr1_gate): end of phase 2 0.99 0.26 0.01,
+      after phase 3 1.14 -0.10 0.11 (Otsu 0.33; depth AbsRel 0.30, objects 0.73): no gain either.
     rung 3, the demo's schedule (250 + 100 + 50), R + csac_attract 5 (n3_demo_recipe_attract5): end of phase 2
       1.00 0.27 0.06 (step 350), after phase 3 1.02 -0.14 0.55 (Otsu 0.33, box 0.62, true field 0.59; depth
       AbsRel 0.32): the IoU passes the Otsu foreground while the field points the wrong way. A rigid field per
@@ -154,8 +186,8 @@ its IoU stays at 0.19-0.22 while its mean vector per car becomes better than the
 for the supervised field at the same EPE ratio, 0.3). Without L_p the field learns as fast (L_g carries it):
 nothing in the objective asks for one vector per car, and Eq. 5, which should, saturates. A term that pulls a
 box's foreground inliers to their refined vector without saturating (`loss.csac_attract`, above) lifts the
-IoU to 0.26-0.36 in 200-400 steps. Rung 1's IoU: at most 0.36 (must-show 0.6; CSAC on the true field 0.80,
-box alone 0.62): not reached.
+IoU to 0.26-0.36 in 200-400 steps. Rung 1's IoU: at most 0.45 (`mr_gate`, above; the must-show asks 0.6 in
+600 steps; CSAC on the true field 0.80, box alone 0.62): not reached.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
