@@ -330,7 +330,9 @@ def csac_loss(
         # the inlier map scores every pixel under its box's fg hypothesis: fg blocks have it, bg blocks are scored
         bg_score = block_scores(q[nfg:], present[nfg:], best[blocks.set_of[nfg:] - K], alpha, beta, eps, relative_floor)
     sides = penalty_sides(magnitude(refined)[blocks.set_of][:, None], (blocks.set_of < K)[:, None], eps)
-    weight = present if fg_weight is None else torch.cat([present[:nfg] * fg_weight.detach().reshape(-1)[blocks.pixel[:nfg]], present[nfg:]])
+    weight = present  # Eq. 5's weight per entry: 1 on rows, 0 on padding, times fg_weight on the fg blocks
+    if fg_weight is not None:
+        weight = torch.cat([present[:nfg] * fg_weight.detach().reshape(-1)[blocks.pixel[:nfg]], present[nfg:]])
     loss = PenaltySum.apply(residual, index, q, *sides, weight, alpha, beta) / max(P, 1)  # line 17, Eq. 5
     inlier_map = residual.new_zeros(B * H * W)
     inlier_map.scatter_reduce_(0, blocks.pixel[:nfg].reshape(-1), own[:nfg].reshape(-1), "amax")

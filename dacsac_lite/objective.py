@@ -15,6 +15,7 @@ import torch
 
 from dacsac_lite.csac import DEFAULT_NUM_HYPOTHESES
 from dacsac_lite.csac import EPS as CSAC_EPS
+from dacsac_lite.geometry import inverse_warp
 from dacsac_lite.losses import (
     MS_NORMS,
     PAPER_GAMMAS,
@@ -33,7 +34,6 @@ from dacsac_lite.losses import (
     sample_at,
     smoothness_loss,
 )
-from dacsac_lite.geometry import inverse_warp
 from dacsac_lite.pipeline import PipelineOutput, _frames, gt_residual_overrides, oracle_overrides
 
 LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
