@@ -203,3 +203,24 @@ def test_refine_channels_widens_only_the_narrow_refinement_towers():
     assert wide.residual(*_inputs()).shape == (I_a.shape[0], 3, *I_a.shape[-2:])
     with pytest.raises(ValueError, match="refine_channels"):
         MotionNet("lite", refine_channels=0)
+
+
+def test_motion_mask_multiplies_the_field_by_the_sigmoid_of_a_fourth_channel():
+    """model.motion_mask: the decoder refines 4 channels; residual = raw[:3] x sigmoid(raw[3]) x scale x d_mean."""
+    net = MotionNet("lite", motion_mask=True).eval()
+    assert [block.out.out_channels for block in net.residual_decoder.refine] == [4] * 6
+    B, raw = 2, torch.zeros(2, 4, H, W)
+    raw[:, 2] = 1.0  # every pixel moves 1 (raw units) along z
+    raw[:, 3, :, : W // 2] = -30.0  # the mask is off on the left half, on (logit +30) on the right
+    raw[:, 3, :, W // 2 :] = 30.0
+    net.residual_decoder.forward = lambda features: raw
+    inputs = _inputs(B)
+    _, d_mean = normalize_motion_input(*inputs)
+    with torch.no_grad():
+        field = net.residual(*inputs)
+    scale = 0.01 * d_mean.view(-1, 1, 1)
+    assert torch.allclose(field[:, 2, :, W // 2 :], scale.expand(B, H, W // 2), rtol=1e-6)
+    assert field[:, 2, :, : W // 2].abs().max() < 1e-12 and field[:, :2].abs().max() == 0
+    plain = MotionNet("lite")
+    assert plain.residual(*inputs).shape == field.shape == (B, 3, H, W)
+    assert [block.out.out_channels for block in plain.residual_decoder.refine] == [3] * 6

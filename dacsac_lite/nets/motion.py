@@ -117,11 +117,14 @@ class EgoDecoder(nn.Module):
 
 
 class RefineBlock(nn.Module):
-    """Gordon et al. 2019 `_refine_motion_field`: field [B,3,h,w] + feature [B,c,H,W] -> refined field [B,3,H,W]."""
+    """Gordon et al. 2019 `_refine_motion_field`: field [B,F,h,w] + feature [B,c,H,W] -> refined field [B,F,H,W].
 
-    def __init__(self, feature_channels: int, min_channels: int = REFINE_MIN_CHANNELS) -> None:
+    F = 3 (a translation field), or 4 with `motion_mask` (the field and its mask logit).
+    """
+
+    def __init__(self, feature_channels: int, min_channels: int = REFINE_MIN_CHANNELS, field_channels: int = 3) -> None:
         super().__init__()
-        c_in, c_out = feature_channels + 3, max(min_channels, feature_channels)
+        c_in, c_out = feature_channels + field_channels, max(min_channels, feature_channels)
         self.tower_a = nn.Sequential(nn.Conv2d(c_in, c_out, 3, padding=1), nn.ReLU(inplace=True))
         self.tower_b = nn.Sequential(
             nn.Conv2d(c_in, c_out, 3, padding=1),
@@ -129,7 +132,7 @@ class RefineBlock(nn.Module):
             nn.Conv2d(c_out, c_out, 3, padding=1),
             nn.ReLU(inplace=True),
         )
-        self.out = nn.Conv2d(2 * c_out, 3, 1, bias=False)
+        self.out = nn.Conv2d(2 * c_out, field_channels, 1, bias=False)
         shrink_(self.out)
 
     def forward(self, field: torch.Tensor, feature: torch.Tensor) -> torch.Tensor:
@@ -139,19 +142,20 @@ class RefineBlock(nn.Module):
 
 
 class ResidualDecoder(nn.Module):
-    """O_psi: encoder features (input, 1/2, .., 1/32) -> raw residual translation field [B,3,H,W]."""
+    """O_psi: encoder features (input, 1/2, .., 1/32) -> raw residual translation field [B,F,H,W] (F: `RefineBlock`)."""
 
     def __init__(
-        self, input_channels: int, encoder_channels: tuple[int, ...], min_channels: int = REFINE_MIN_CHANNELS
+        self, input_channels: int, encoder_channels: tuple[int, ...], min_channels: int = REFINE_MIN_CHANNELS,
+        field_channels: int = 3,
     ) -> None:
         super().__init__()
-        self.coarse = nn.Conv2d(encoder_channels[-1], 3, 1, bias=False)  # mofconv_0
+        self.coarse = nn.Conv2d(encoder_channels[-1], field_channels, 1, bias=False)  # mofconv_0
         shrink_(self.coarse)
         scales = (input_channels,) + tuple(encoder_channels)  # full, 1/2, 1/4, .., 1/32
-        self.refine = nn.ModuleList(RefineBlock(c, min_channels) for c in reversed(scales))
+        self.refine = nn.ModuleList(RefineBlock(c, min_channels, field_channels) for c in reversed(scales))
 
     def forward(self, features: list[torch.Tensor]) -> torch.Tensor:
-        """features [x (input), f0 (1/2), .., f4 (1/32)] -> [B,3,H,W] at the input's resolution."""
+        """features [x (input), f0 (1/2), .., f4 (1/32)] -> [B,F,H,W] at the input's resolution."""
         field = self.coarse(features[-1])
         for block, feature in zip(self.refine, reversed(features)):
             field = block(field, feature)
@@ -167,6 +171,9 @@ class MotionNet(nn.Module):
     `residual_scale`: the factor of the residual field's output (`raw * residual_scale * d_mean`), 0.01 as
     the ego translation by default. `refine_channels`: the least width of the residual decoder's refinement
     towers (Gordon et al.: `max(4, feature channels)`; wider lets the fine blocks draw sharp object edges).
+    `motion_mask` (a departure, `model.motion_mask`; off: the paper's O_psi): the decoder refines a fourth
+    channel, a mask logit m, and the field is `field * sigmoid(m)` (Dynamo-Depth's motion mask): where the
+    object ends is then one sigmoid's edge instead of a 3-vector falling to zero.
     `ego_vector` and `residual` with `with_attention=True` also return the DAM maps of their call (no state is
     kept between calls).
     """
@@ -179,6 +186,7 @@ class MotionNet(nn.Module):
         pretrained: str | Path | None = None,
         residual_scale: float = OUTPUT_SCALE,
         refine_channels: int = REFINE_MIN_CHANNELS,
+        motion_mask: bool = False,
     ) -> None:
         super().__init__()
         if not residual_scale > 0:
@@ -203,7 +211,8 @@ class MotionNet(nn.Module):
             {name.replace(".", "_"): DAM(layer_channels[name.split(".")[0]]) for name in DAM_POSITIONS[dam_position]}
         )
         self.ego_decoder = EgoDecoder(channels[-1], mult)
-        self.residual_decoder = ResidualDecoder(8, channels, refine_channels)
+        self.motion_mask = bool(motion_mask)
+        self.residual_decoder = ResidualDecoder(8, channels, refine_channels, 4 if self.motion_mask else 3)
 
     def encode(self, x: torch.Tensor, mode: str) -> tuple[list[torch.Tensor], AttentionMaps]:
         """M_omega in `mode`: normalised input [B,8,H,W] -> ([x, f0 (1/2), .., f4 (1/32)], DAM(mode) maps)."""
@@ -246,5 +255,8 @@ class MotionNet(nn.Module):
         """
         x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
         features, maps = self.encode(x, "res")
-        field = self.residual_decoder(features) * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
+        raw = self.residual_decoder(features)
+        if self.motion_mask:
+            raw = raw[:, :3] * torch.sigmoid(raw[:, 3:])
+        field = raw * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
         return (field, maps) if with_attention else field
