@@ -151,6 +151,23 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
           (without the gate, l1 ms 4: 600 0.58 0.57 0.23; R alone 0.45 0.82 0.18)
         300 + 300 (n1_300_300_gate)   300: 0.76 0.46 0.16  400: 0.48 0.86 0.32  500: 0.51 0.84 0.36  600: 0.40 0.88 0.36
           the best 600-step run: EPE ratio and cosine meet the must-show (<= 0.5, >= 0.8), the IoU does not (0.36, 0.6 asked)
+    `model.motion_mask` (new: the residual decoder refines a fourth channel, a mask logit m, and the field is
+    field x sigmoid(m), Dynamo-Depth's motion mask; the pictures show the field box-shaped, the inliers a blob):
+        rung 0, supervised (n0_sup_mask; without the mask: 200 0.52 0.88 0.31, 400 0.50 0.95 0.29, 600 0.41 0.96 0.31)
+                                  200: 0.67 0.91 0.22  400: 0.47 0.96 0.40  500: 0.38 0.96 0.43  600: 0.45 0.97 0.42
+                                  the network draws the car a third better in 600 steps
+        rung 1, R phase 2 600 (n1_p2_600_mask; without: 200 0.82 0.56 0.12, 400 0.52 0.84 0.17, 600 0.55 0.86 0.14)
+                                  200: 0.81 0.54 0.09  400: 0.60 0.82 0.11  600: 0.50 0.85 0.12
+          then phase 3 R + l1 ms 10 + lambda_mr 1.0 + mr_gate, lr 1e-4 (..._gate_mask)
+                                  +100: 0.41 0.86 0.23  +200: 0.47 0.83 0.23  +400: 0.42 0.80 0.26  +600: 0.44 0.77 0.29
+                                  (without the mask +600: 0.44 0.79 0.37)
+          the same at lr 5e-4 (n1_p3_msl1_10_mr1_gate_mask)
+                                  +50: 0.47 0.83 0.26  +100: 0.75 0.28 0.21  +200: 0.72 0.26 0.24 (turned away; stopped)
+          the mask lets the supervised fit draw the car faster, but the self-supervised objective does not use it:
+          without a term of its own (Dynamo-Depth puts a sparsity loss on its mask) the IoU falls (0.29 against 0.37)
+        rung 1, 300 + 300 with the gate, lr 5e-4 (n1_300_300_gate_mask; without the mask 600: 0.40 0.88 0.36)
+                                  300: 0.75 0.62 0.18  350: 0.57 0.80 0.25  400: 0.78 0.60 0.19  600: 0.79 0.35 0.21
+                                  (the field turns away in phase 3)
     rung 3, the demo's schedule, R + ms_norm l1, lambda_ms 10, lambda_mr 1.0 in phase 3 (lr 5e-4, the demo's;
       n3_demo_recipe_msl1_10_mr1): end of phase 2 0.99 0.26 0.01, after phase 3 1.21 -0.13 0.26 (Otsu 0.33; depth
       AbsRel 0.34): the rung-1 gain does not reach the full pipeline, whose depth is the limit (below).
