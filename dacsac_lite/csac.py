@@ -148,7 +148,7 @@ def _check_inputs(
     fg_weight: torch.Tensor | None = None,
 ) -> None:
     """residual [B,3,H,W] and depth [B,1,H,W], finite floats; boxes a list of B; num_hypotheses None or >= 1;
-    fg_weight None or [B,1,H,W]."""
+    fg_weight None or a finite [B,1,H,W]."""
     dims = check_shape(residual, "B,3,H,W", "residual")
     check_shape(depth, "B,1,H,W", "depth", dims)
     if fg_weight is not None:
@@ -156,7 +156,8 @@ def _check_inputs(
     B = dims["B"]
     if not residual.is_floating_point() or not depth.is_floating_point():
         raise ValueError("residual and depth must be floating-point tensors")
-    for name, x in (("residual", residual), ("depth", depth)):
+    weights = () if fg_weight is None else (("fg_weight", fg_weight),)
+    for name, x in (("residual", residual), ("depth", depth), *weights):
         # a finite sum (one pass, no temporary) proves every value finite; otherwise check value by value
         if not torch.isfinite(x.sum()) and not torch.isfinite(x).all():
             raise ValueError(f"{name} contains NaN or inf")
@@ -251,7 +252,7 @@ def algorithm1(
                         refined[s] = (S[:, None] * V_set).sum(0) / S.sum() if S_i > 0 else v_h  # line 14: RefineVec
             penalty = contrastive_penalty(V_set, magnitude(refined[s]), is_fg, alpha, beta, eps)  # line 17: Eq. 5
             if is_fg and fg_weight is not None:
-                penalty = penalty * fg_weight[b, 0, v0:v1, u0:u1].reshape(-1)[members]
+                penalty = penalty * fg_weight[b, 0, v0:v1, u0:u1].detach().reshape(-1)[members]
             total = total + penalty.sum()
         with torch.no_grad():  # §4.4: every pixel of the box scored under its best fg hypothesis
             box_map = inlier_score(relative_l1(hypothesis[k], V, eps, relative_floor), alpha, beta)
@@ -293,9 +294,9 @@ def csac_loss(
     `num_hypotheses`: random hypotheses per set (drawn with `generator`), `None` = every vector (exhaustive,
     deterministic, ties to the lowest index); default `DEFAULT_NUM_HYPOTHESES`. `eps`: see `EPS`.
     `relative_floor`: see `relative_l1` (0 = the paper's Eq. 3). `fg_weight` [B,1,H,W] (a departure,
-    `loss.mr_gate`; None = the paper): Eq. 5's foreground term of each pixel times its weight (e.g. 0 where
-    the residual does not explain the image better than the ego-motion alone). `chunk_size`: score entries computed at a
-    time (memory, not the result). The hypothesis search runs without gradient; `loss` is differentiable in
+    `loss.mr_gate`; None = the paper): Eq. 5's foreground term of each pixel times its weight (detached: a
+    weight, not trained; e.g. 0 where the residual does not explain the image better than the ego-motion
+    alone). `chunk_size`: score entries computed at a time (memory, not the result). The hypothesis search runs without gradient; `loss` is differentiable in
     `residual` (not in depth: Otsu's split is a hard decision), and is 0 but attached to `residual` when no
     box has a pixel. Equal to `algorithm1` with the same arguments (and generator state).
 

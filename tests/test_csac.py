@@ -573,6 +573,9 @@ def test_fg_weight_by_hand():
         assert float(bg_only) == pytest.approx(12 * (1 - F0) / 16, abs=1e-5)
     with pytest.raises(ValueError, match="fg_weight"):
         csac_loss(field, depth, boxes, fg_weight=torch.ones(1, 1, 4, 5))
+    for fn in (csac_loss, algorithm1):
+        with pytest.raises(ValueError, match="fg_weight contains NaN or inf"):
+            fn(field, depth, boxes, fg_weight=torch.full((1, 1, 4, 4), float("nan")))
 
 
 @pytest.mark.parametrize("seed", range(2))

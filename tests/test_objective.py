@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
+from dacsac_lite.csac import csac_loss
 from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_loss, sample_at
-from dacsac_lite.csac import csac_loss
 from dacsac_lite.objective import LossOptions, objective, objective_profile, photometric_evidence, ramped_weights
 from dacsac_lite.pipeline import DacsacModel, gt_residual_overrides
 

@@ -312,8 +312,8 @@ def flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 # Fields added after checkpoints were published, with the value the code had before them: at that value a
 # field is left out of the fingerprints (old checkpoints keep theirs) and a config without it reads as it.
 LEGACY_DEFAULTS: dict[str, Any] = {
-    "model.residual_scale": 0.01, "model.refine_channels": 4, "model.motion_mask": False, "model.height_prior": 1.5, "model.learn_height_prior": True,
-    "model.splat_upscale": 2, "model.inconsistency_threshold": 0.1, "model.residual_in_boxes": False,
+    "model.residual_scale": 0.01, "model.refine_channels": 4, "model.motion_mask": False, "model.height_prior": 1.5,
+    "model.learn_height_prior": True, "model.splat_upscale": 2, "model.inconsistency_threshold": 0.1, "model.residual_in_boxes": False,
     "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
