@@ -37,6 +37,7 @@ import torch
 import torch.nn as nn
 
 from dacsac_lite.csac import CSACResult, csac_loss
+from dacsac_lite.csac_kernels import box_pixels
 from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
@@ -216,6 +217,38 @@ def inverse_consistent_poses(vectors: Mapping[Pair, torch.Tensor]) -> dict[Pair,
     return poses
 
 
+RIGID_EPS = 1e-8  # least mask weight of a box in `rigid_box_field`'s mean (a box whose mask is ~0 everywhere)
+
+
+def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor]) -> torch.Tensor:
+    """One translation per detection box (Insta-DM's rigid object motion): field [B,3,H,W] -> [B,3,H,W].
+
+    `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): box k's translation is the weighted mean
+    `v_k = sum_p w_p f_p / sum_p w_p` of the field over its pixels, and each of them moves by `w_p v_k`; pixels
+    outside every box do not move. A pixel in several boxes takes the largest box's motion (the nearer object
+    occludes the farther, smaller one). `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC.
+
+    >>> field = torch.zeros(1, 3, 2, 4)
+    >>> field[0, 2, :, 1] = 1.0  # a box over columns 0-1: its mean motion along z is 0.5
+    >>> rigid_box_field(field, None, [torch.tensor([[0.0, 0.0, 2.0, 2.0]])])[0, 2].tolist()
+    [[0.5, 0.5, 0.0, 0.0], [0.5, 0.5, 0.0, 0.0]]
+    """
+    B, _, H, W = field.shape
+    weight = torch.ones_like(field[:, :1]) if weight is None else weight
+    check_shape(weight, "B,1,H,W", "weight", {"B": B, "H": H, "W": W})
+    px = box_pixels(boxes, H, W, field.device)
+    K = len(px.count)
+    f = field.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel]  # [P,3]
+    w = weight.reshape(-1)[px.pixel]  # [P]
+    total = field.new_zeros(K, 3).index_add(0, px.box, w[:, None] * f)
+    v = total / field.new_zeros(K).index_add(0, px.box, w).clamp_min(RIGID_EPS)[:, None]  # [K,3]
+    key = px.count[px.box] * max(K, 1) + px.box  # larger box first, then the later box: one owner per pixel
+    owner = torch.full((B * H * W,), -1, dtype=torch.long, device=field.device).scatter_reduce(0, px.pixel, key, "amax")
+    own = key == owner[px.pixel]
+    out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), w[own, None] * v[px.box[own]])
+    return out.view(B, H, W, 3).permute(0, 3, 1, 2) + 0.0 * field  # + 0 x field: a graph even without boxes
+
+
 @contextmanager
 def evaluating(model: nn.Module) -> Iterator[nn.Module]:
     """`model` with every submodule in eval mode inside the block; each gets its own mode back after it."""
@@ -250,6 +283,8 @@ class DacsacModel(nn.Module):
     False runs them independently, as the paper's footnote does. `residual_in_boxes` (default False, the
     paper's dense field; a departure when True): the predicted residual field is zero outside the target's
     detection boxes (`batch["boxes"]`, the prior CSAC already takes), so no motion is spent on static pixels.
+    `rigid_boxes` (default False; a departure when True): one translation per box, `rigid_box_field` of the
+    network's field and motion mask (Insta-DM's per-object rigid motion; zero outside the boxes too).
     """
 
     def __init__(
@@ -263,6 +298,7 @@ class DacsacModel(nn.Module):
         inconsistency_threshold: float = INCONSISTENCY_THRESHOLD,
         inverse_consistent_ego: bool = True,
         residual_in_boxes: bool = False,
+        rigid_boxes: bool = False,
     ) -> None:
         super().__init__()
         if not height_prior > 0:
@@ -278,6 +314,7 @@ class DacsacModel(nn.Module):
         self.inconsistency_threshold = inconsistency_threshold
         self.inverse_consistent_ego = inverse_consistent_ego
         self.residual_in_boxes = residual_in_boxes
+        self.rigid_boxes = rigid_boxes
 
     def forward(
         self,
@@ -319,11 +356,13 @@ class DacsacModel(nn.Module):
         KP = K.repeat(P, 1, 1)
 
         ego = forward_warp(I1, D1, T_12, KP, upscale=self.splat_upscale)  # stage 1, Eq. 1
-        residual, res_maps = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B)
-        if self.residual_in_boxes and residual_enabled and "residual" not in overrides:
+        boxes = None
+        if (self.residual_in_boxes or self.rigid_boxes) and residual_enabled and "residual" not in overrides:
             if "boxes" not in batch:
-                raise KeyError("this model keeps its residual field inside the boxes (residual_in_boxes): give batch['boxes']")
-            residual = residual * boxes_to_mask([batch["boxes"][b][t] for t in tgt for b in range(B)], H, W)
+                raise KeyError("this model's residual field lives in the boxes (residual_in_boxes, rigid_boxes): "
+                               "give batch['boxes']")
+            boxes = [batch["boxes"][b][t] for t in tgt for b in range(B)]
+        residual, res_maps = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B, boxes)
         final = inverse_warp(I1, D2, T_21, KP, residual=residual, src_depth=D1)  # Eq. 2
         inconsistency = geometric_inconsistency(final.computed_depth, final.projected_depth)
         consistent = inconsistency_mask(inconsistency, self.inconsistency_threshold)
@@ -402,9 +441,12 @@ class DacsacModel(nn.Module):
         enabled: bool,
         overrides: dict,
         B: int,
+        boxes: list[torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, AttentionMaps]:
         """Stage 2: T_res [P*B,3,H,W] from (I_hat_ego, D_hat_ego, I2, D2), zero when off, or the override;
-        and the res DAM maps of the call [P*B,1,h,w] ({} when the network did not run)."""
+        and the res DAM maps of the call [P*B,1,h,w] ({} when the network did not run). `boxes` (the targets'
+        boxes, pair-major P*B): the network's field is kept in them (`residual_in_boxes`) or made one motion
+        per box (`rigid_boxes`)."""
         H, W = I2.shape[-2:]
         if "residual" in overrides:
             if not enabled:
@@ -418,4 +460,10 @@ class DacsacModel(nn.Module):
             return torch.cat([given[p] for p in pairs]), {}
         if not enabled:
             return I2.new_zeros(I2.shape[0], 3, H, W), {}
-        return self.motion_net.residual(ego_image, ego_depth, I2, D2, with_attention=True)
+        field, mask, maps = self.motion_net.residual_parts(ego_image, ego_depth, I2, D2)
+        if self.rigid_boxes:
+            return rigid_box_field(field, mask, boxes), maps
+        residual = field if mask is None else field * mask
+        if self.residual_in_boxes:
+            residual = residual * boxes_to_mask(boxes, H, W)
+        return residual, maps

@@ -221,6 +221,11 @@ def test_motion_mask_multiplies_the_field_by_the_sigmoid_of_a_fourth_channel():
     scale = 0.01 * d_mean.view(-1, 1, 1)
     assert torch.allclose(field[:, 2, :, W // 2 :], scale.expand(B, H, W // 2), rtol=1e-6)
     assert field[:, 2, :, : W // 2].abs().max() < 1e-12 and field[:, :2].abs().max() == 0
+    with torch.no_grad():
+        unmasked, mask, _ = net.residual_parts(*inputs)  # the two parts that `residual` multiplies
+    assert torch.allclose(unmasked[:, 2], scale.expand(B, H, W), rtol=1e-6) and unmasked[:, :2].abs().max() == 0
+    assert mask[:, 0, :, W // 2 :].min() == 1.0 and mask[:, 0, :, : W // 2].max() < 1e-12
     plain = MotionNet("lite")
     assert plain.residual(*inputs).shape == field.shape == (B, 3, H, W)
+    assert plain.residual_parts(*inputs)[1] is None
     assert [block.out.out_channels for block in plain.residual_decoder.refine] == [3] * 6

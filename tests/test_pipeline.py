@@ -18,6 +18,7 @@ from dacsac_lite.pipeline import (
     evaluating,
     gt_residual_overrides,
     inverse_consistent_poses,
+    rigid_box_field,
     segment,
 )
 from dacsac_lite.train.phases import LOSS_KEYS as PHASE_LOSS_KEYS
@@ -396,3 +397,59 @@ def test_segment_is_repeatable_and_is_csac_with_the_seeded_generator(world):
     assert float(a.loss) == float(want.loss)
     looser = segment(residual, depth, boxes, beta=0.5)
     assert (looser.inlier_map > 0.5).sum() >= (a.inlier_map > 0.5).sum()
+
+
+def test_rigid_box_field_by_hand():
+    """model.rigid_boxes: each box moves by the mask-weighted mean of its field, times the mask; 0 elsewhere."""
+    field = torch.zeros(1, 3, 3, 6)
+    field[0, 0, :, 0:2] = 2.0  # box A (columns 0-1, rows 0-1): x = 2 on its 4 pixels
+    field[0, 0, 0, 0] = 6.0  # ... one of them 6: A's plain mean 3
+    field[0, 2, :, 3:6] = 1.0  # box B (columns 3-5, all rows): z = 1 on its 9 pixels
+    field[0, 1, 2, 2] = 5.0  # a pixel in no box
+    boxes = [torch.tensor([[0.0, 0.0, 2.0, 2.0], [3.0, 0.0, 6.0, 3.0]])]
+    out = rigid_box_field(field, None, boxes)
+    want = torch.zeros(1, 3, 3, 6)
+    want[0, 0, 0:2, 0:2] = 3.0
+    want[0, 2, :, 3:6] = 1.0
+    assert torch.equal(out, want)
+    weight = torch.zeros(1, 1, 3, 6)
+    weight[0, 0, 0, 0], weight[0, 0, 1, 1] = 1.0, 0.5  # A: v = (1 x 6 + 0.5 x 2) / 1.5 = 14 / 3
+    weight[0, 0, :, 3:6] = 0.25  # B: v = 1, each pixel moves 0.25
+    out = rigid_box_field(field, weight, boxes)
+    assert out[0, 0, 0, 0] == pytest.approx(14 / 3) and out[0, 0, 1, 1] == pytest.approx(7 / 3)
+    assert out[0, 0, 0, 1] == 0 and out[0, 0, 1, 0] == 0  # weight 0: they do not move
+    assert torch.allclose(out[0, 2, :, 3:6], torch.full((3, 3), 0.25)) and out[0, 1].abs().max() == 0
+
+
+def test_rigid_box_field_overlap_gradient_and_no_boxes():
+    field = torch.zeros(1, 3, 4, 4, requires_grad=True)
+    with torch.no_grad():
+        field[0, 2, :, :] = 1.0
+        field[0, 2, 0, 0] = 5.0  # only in the large box: its mean (5 + 15) / 16 = 1.25
+    big, small = [0.0, 0.0, 4.0, 4.0], [2.0, 2.0, 4.0, 4.0]  # the small box (mean 1) lies inside the big one
+    out = rigid_box_field(field, None, [torch.tensor([small, big])])
+    assert torch.allclose(out[0, 2], torch.full((4, 4), 1.25))  # the larger box owns the shared pixels
+    out[0, 2, 3, 3].backward()
+    assert torch.allclose(field.grad[0, 2], torch.full((4, 4), 1 / 16)) and field.grad[0, :2].abs().max() == 0
+    empty = rigid_box_field(field, None, [torch.zeros(0, 4)])
+    assert (empty == 0).all() and empty.requires_grad
+    with pytest.raises(ValueError, match="weight"):
+        rigid_box_field(field, torch.ones(1, 1, 3, 4), [torch.tensor([big])])
+
+
+def test_rigid_boxes_model_moves_each_box_by_one_vector():
+    seq = render_sequence(2, 48, 160, seed=3)
+    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
+    torch.manual_seed(0)
+    model = DacsacModel(preset="lite", rigid_boxes=True)
+    with torch.no_grad():
+        residual = model(batch, pairs=[(1, 0)]).pair(1, 0).residual[0]
+    inside = torch.zeros(48, 160, dtype=torch.bool)
+    for x1, y1, x2, y2 in seq.boxes[0].tolist():
+        inside[int(y1):int(y2), int(x1):int(x2)] = True  # the synthetic boxes are integer pixel bounds
+    assert (residual[:, ~inside] == 0).all()
+    x1, y1, x2, y2 = (int(c) for c in max(seq.boxes[0].tolist(), key=lambda b: (b[2] - b[0]) * (b[3] - b[1])))
+    block = residual[:, y1:y2, x1:x2].flatten(1)  # the largest box: one vector on all its pixels, not zero
+    assert block.abs().max() > 0 and torch.allclose(block, block[:, :1].expand_as(block))
+    with pytest.raises(KeyError, match="rigid_boxes"):
+        model({"images": batch["images"], "K": batch["K"]}, pairs=[(1, 0)])

@@ -253,10 +253,21 @@ class MotionNet(nn.Module):
 
         `with_attention`: (field, the "res" DAM maps of the call).
         """
+        field, mask, maps = self.residual_parts(I_a, D_a, I_b, D_b)
+        if mask is not None:
+            field = field * mask
+        return (field, maps) if with_attention else field
+
+    def residual_parts(
+        self, I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None, AttentionMaps]:
+        """The residual field before its mask: (field [B,3,H,W], sigmoid(mask logit) [B,1,H,W] or None, "res" DAM maps).
+
+        `residual` is `field * mask` (or `field` without `motion_mask`); `DacsacModel` with `rigid_boxes`
+        uses the two parts apart.
+        """
         x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
         features, maps = self.encode(x, "res")
         raw = self.residual_decoder(features)
-        if self.motion_mask:
-            raw = raw[:, :3] * torch.sigmoid(raw[:, 3:])
-        field = raw * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
-        return (field, maps) if with_attention else field
+        field = raw[:, :3] * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
+        return field, (torch.sigmoid(raw[:, 3:]) if self.motion_mask else None), maps
