@@ -168,11 +168,41 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
         rung 1, 300 + 300 with the gate, lr 5e-4 (n1_300_300_gate_mask; without the mask 600: 0.40 0.88 0.36)
                                   300: 0.75 0.62 0.18  350: 0.57 0.80 0.25  400: 0.78 0.60 0.19  600: 0.79 0.35 0.21
                                   (the field turns away in phase 3)
+    `model.rigid_boxes` (new: one translation per detection box, the mask-weighted mean of the network's field,
+    times the mask -- `pipeline.rigid_box_field`, Insta-DM's per-object rigid motion; the pictures of the dense
+    field showed a blob over each box, the inliers a ring or a part of it). Phase 2 of R, 600 steps from zero
+    (this session's rerun of the plain R command, n1_p2_600, is the row to compare with; it differs from the
+    older run above, 600: 0.55 0.86 0.14):
+        R (n1_p2_600)                       200: 0.89 0.53 0.08  400: 0.60 0.77 0.16  600: 0.43 0.89 0.16
+        + rigid_boxes, motion_mask          200: 0.77 0.38 0.35  400: 0.76 0.59 0.41  600: 0.46 0.83 0.45
+          (n1_p2_600_rigid_mask; --diagnose at 600: car cosine 0.91, |v| ratio 0.52, inlier share 0.49, inliers
+          around a car not the car 0.24, cars without inliers 0.09)
+        + rigid_boxes, no mask              100: 0.96 0.11 0.44  200: 0.79 0.36 0.49  400: 0.61 0.87 0.50  600: 0.52 0.81 0.53
+          (n1_p2_600_rigid: every pixel of a box on one vector, so every box pixel is an inlier and the IoU is the
+          box's whenever the box moves at least MIN_MOTION, whatever the direction: 0.44 at step 100 with a
+          cosine of 0.11. The control row, not a segmentation)
+        + rigid_boxes, motion_mask, lambda_mp 0.5 (n1_p2_600_rigid_mask_mp0.5)
+                                            200: 0.73 0.62 0.39  400: 0.61 0.79 0.42  600: 0.48 0.82 0.49
+        + rigid_boxes, motion_mask, 300 of phase 2 then 300 of phase 3 with l1 ms 10, lambda_mr 1.0 and the gate
+          (n1_300_300_rigid_mask)           300: 0.75 0.80 0.34  400: 0.86 0.54 0.41  600: 0.74 0.72 0.48
+      rung 0 (supervised) with rigid_boxes and motion_mask (n0_sup_rigid_mask; with the mask alone 600: 0.45 0.97 0.42)
+                                            100: 0.78 0.84 0.53  200: 0.42 0.90 0.48  400: 0.40 0.92 0.51  600: 0.44 0.93 0.47
+      The rigid field meets the EPE ratio and cosine targets in 600 steps with a moving IoU of 0.45-0.49 (the dense
+      field's 0.16 after the same phase 2, 0.36-0.37 after the best 600-step schedules above), but the pictures show
+      why: the mask fills most of each moving box (road under the car included) and leaves the static boxes near
+      zero, so the IoU is bounded by the box's 0.62, which it does not reach, and it is not above the Otsu
+      foreground's 0.63 either. Motion along the road plane under a car is invisible to L_p (no texture) and to
+      L_g (the moved pixel lands on the same plane at the depth it predicts), so nothing but sparsity cuts the
+      mask there; lambda_mp 0.5 moves the IoU by less than its step-to-step spread (+-0.05).
     rung 3, the demo's schedule, R + ms_norm l1, lambda_ms 10, lambda_mr 1.0 in phase 3 (lr 5e-4, the demo's;
       n3_demo_recipe_msl1_10_mr1): end of phase 2 0.99 0.26 0.01, after phase 3 1.21 -0.13 0.26 (Otsu 0.33; depth
       AbsRel 0.34): the rung-1 gain does not reach the full pipeline, whose depth is the limit (below).
       The same with `loss.mr_gate` photometric (n3_demo_recipe_msl1_10_mr1_gate): end of phase 2 0.99 0.26 0.01,
       after phase 3 1.14 -0.10 0.11 (Otsu 0.33; depth AbsRel 0.30, objects 0.73): no gain either.
+    rung 3, the demo's schedule (250 + 100 + 50), R + rigid_boxes + motion_mask (n3_demo_rigid_mask): end of phase 2
+      1.00 -0.04 0.04, after phase 3 1.02 -0.26 0.34 (Otsu 0.31; depth AbsRel 0.46); R + rigid_boxes without the
+      mask (n3_demo_rigid): 1.00 -0.08 0.00, then 1.01 -0.34 0.01 (Otsu 0.33; AbsRel 0.44): the field does not
+      leave zero in phase 2 and phase 3 turns it the wrong way, as the dense field does; no gain.
     rung 3, the demo's schedule (250 + 100 + 50), R + csac_attract 5 (n3_demo_recipe_attract5): end of phase 2
       1.00 0.27 0.06 (step 350), after phase 3 1.02 -0.14 0.55 (Otsu 0.33, box 0.62, true field 0.59; depth
       AbsRel 0.32): the IoU passes the Otsu foreground while the field points the wrong way. A rigid field per
@@ -203,8 +233,9 @@ its IoU stays at 0.19-0.22 while its mean vector per car becomes better than the
 for the supervised field at the same EPE ratio, 0.3). Without L_p the field learns as fast (L_g carries it):
 nothing in the objective asks for one vector per car, and Eq. 5, which should, saturates. A term that pulls a
 box's foreground inliers to their refined vector without saturating (`loss.csac_attract`, above) lifts the
-IoU to 0.26-0.36 in 200-400 steps. Rung 1's IoU: at most 0.45 (`mr_gate`, above; the must-show asks 0.6 in
-600 steps; CSAC on the true field 0.80, box alone 0.62): not reached.
+IoU to 0.26-0.36 in 200-400 steps. Rung 1's IoU: at most 0.45 with a dense field (`mr_gate`, above), 0.45-0.49
+within 600 steps with `model.rigid_boxes` and its mask (one vector per box; the mask still fills most of the box);
+the must-show asks 0.6 in 600 steps (CSAC on the true field 0.80, box alone 0.62): not reached.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
