@@ -79,20 +79,35 @@ def test_ramped_weights_grow_linearly_then_stay():
         LossOptions(ramp_steps={"photo": 10})
 
 
-def test_residual_in_boxes_zeroes_the_field_outside_the_boxes():
+def _boxed_residual(**model_options) -> tuple[torch.Tensor, torch.Tensor, list[list[float]], DacsacModel, dict]:
+    """An untrained model's residual [3,H,W] of pair (1, 0) on a synthetic street, its boxes' pixels [H,W], boxes."""
     seq = render_sequence(2, 48, 160, seed=3)
     batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
     torch.manual_seed(0)
-    model = DacsacModel(preset="lite", residual_in_boxes=True)
+    model = DacsacModel(preset="lite", **model_options)
     with torch.no_grad():
-        out = model(batch, pairs=[(1, 0)])
-    residual = out.pair(1, 0).residual[0]
+        residual = model(batch, pairs=[(1, 0)]).pair(1, 0).residual[0]
     inside = torch.zeros(48, 160, dtype=torch.bool)
     for x1, y1, x2, y2 in seq.boxes[0].tolist():
         inside[int(y1):int(y2), int(x1):int(x2)] = True  # the synthetic boxes are integer pixel bounds
+    return residual, inside, seq.boxes[0].tolist(), model, {"images": batch["images"], "K": batch["K"]}
+
+
+def test_residual_in_boxes_zeroes_the_field_outside_the_boxes():
+    residual, inside, _, model, no_boxes = _boxed_residual(residual_in_boxes=True)
     assert (residual[:, ~inside] == 0).all() and (residual[:, inside] != 0).any()
     with pytest.raises(KeyError, match="residual_in_boxes"):
-        model({"images": batch["images"], "K": batch["K"]}, pairs=[(1, 0)])
+        model(no_boxes, pairs=[(1, 0)])
+
+
+def test_rigid_boxes_model_moves_each_box_by_one_vector():
+    residual, inside, boxes, model, no_boxes = _boxed_residual(rigid_boxes=True)
+    assert (residual[:, ~inside] == 0).all()
+    x1, y1, x2, y2 = (int(c) for c in max(boxes, key=lambda b: (b[2] - b[0]) * (b[3] - b[1])))
+    block = residual[:, y1:y2, x1:x2].flatten(1)  # the largest box: one vector on all its pixels, not zero
+    assert block.abs().max() > 0 and torch.allclose(block, block[:, :1].expand_as(block))
+    with pytest.raises(KeyError, match="rigid_boxes"):
+        model(no_boxes, pairs=[(1, 0)])
 
 
 def test_objective_profile_runs_from_no_motion_to_the_truth():

@@ -436,20 +436,3 @@ def test_rigid_box_field_overlap_gradient_and_no_boxes():
     with pytest.raises(ValueError, match="weight"):
         rigid_box_field(field, torch.ones(1, 1, 3, 4), [torch.tensor([big])])
 
-
-def test_rigid_boxes_model_moves_each_box_by_one_vector():
-    seq = render_sequence(2, 48, 160, seed=3)
-    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
-    torch.manual_seed(0)
-    model = DacsacModel(preset="lite", rigid_boxes=True)
-    with torch.no_grad():
-        residual = model(batch, pairs=[(1, 0)]).pair(1, 0).residual[0]
-    inside = torch.zeros(48, 160, dtype=torch.bool)
-    for x1, y1, x2, y2 in seq.boxes[0].tolist():
-        inside[int(y1):int(y2), int(x1):int(x2)] = True  # the synthetic boxes are integer pixel bounds
-    assert (residual[:, ~inside] == 0).all()
-    x1, y1, x2, y2 = (int(c) for c in max(seq.boxes[0].tolist(), key=lambda b: (b[2] - b[0]) * (b[3] - b[1])))
-    block = residual[:, y1:y2, x1:x2].flatten(1)  # the largest box: one vector on all its pixels, not zero
-    assert block.abs().max() > 0 and torch.allclose(block, block[:, :1].expand_as(block))
-    with pytest.raises(KeyError, match="rigid_boxes"):
-        model({"images": batch["images"], "K": batch["K"]}, pairs=[(1, 0)])
