@@ -70,9 +70,6 @@ class LossOptions:
       final warp fits the target better than the ego-motion warp alone (`auto_mask` with the rigid warp as
       the reference): a pixel whose motion the image does not show (the road under a car, a parked car) is
       not pushed up to its box's refined motion;
-    - `mask_l1`: L_mp plus this times the mean of the motion mask (`model.motion_mask`'s sigmoid, 1 without
-      one; Dynamo-Depth's mask sparsity): where the image and the depth cannot tell whether a pixel moves
-      with its object (the road under a car), the mask is cheaper off;
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
       steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
@@ -93,7 +90,6 @@ class LossOptions:
     motion_normalization: str = "none"
     ms_norm: str = "l2"
     mr_gate: str = "none"
-    mask_l1: float = 0.0
     ramp_steps: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -121,9 +117,8 @@ def check_loss_options(o: LossOptions) -> None:
             raise ValueError(f"loss.{name} must be a positive finite number, got {getattr(o, name)!r}")
     if not (_finite(o.csac_relative_floor) and o.csac_relative_floor >= 0):
         raise ValueError(f"loss.csac_relative_floor must be a finite number >= 0, got {o.csac_relative_floor!r}")
-    for name in ("csac_attract", "mask_l1"):
-        if not (_finite(getattr(o, name)) and getattr(o, name) >= 0):
-            raise ValueError(f"loss.{name} must be a finite number >= 0, got {getattr(o, name)!r}")
+    if not (_finite(o.csac_attract) and o.csac_attract >= 0):
+        raise ValueError(f"loss.csac_attract must be a finite number >= 0, got {o.csac_attract!r}")
     if not (isinstance(o.ssim_window, int) and o.ssim_window >= 3 and o.ssim_window % 2 == 1):
         raise ValueError(f"loss.ssim_window must be an odd int >= 3, got {o.ssim_window!r}")
     if not all(_finite(b) and b > 0 for b in o.photometric_blur):
@@ -244,7 +239,7 @@ def objective(
         "h": height,
         "mr": regularization,
         "ms": lambda: motion_smoothness_loss(motion_field, D2, options.tau, options.ms_norm),
-        "mp": lambda: motion_sparsity_loss(motion_field) + options.mask_l1 * f.motion_mask.mean(),
+        "mp": lambda: motion_sparsity_loss(motion_field),
         "mc": consistency,
     }
     terms = {k: weights[k] * terms_fn[k]() for k in LOSS_KEYS if k in weights}

@@ -98,7 +98,6 @@ class PairFields:
     ego_depth: torch.Tensor  # [N,1,H,W] D_hat_ego_2, 0 in holes
     ego_valid: torch.Tensor  # [N,1,H,W] bool: some point of frame 1 landed here (not disoccluded)
     residual: torch.Tensor  # [N,3,H,W] T_res on frame 2's grid (zero with the residual branch off)
-    motion_mask: torch.Tensor  # [N,1,H,W] sigmoid of MotionNet's mask logit (`motion_mask`); 1 for a model without one
     warped_image: torch.Tensor  # [N,3,H,W] I_hat_tot_2 (Eq. 2)
     valid: torch.Tensor  # [N,1,H,W] bool: the final warp lands in frame 1, in front of the camera
     pixels: torch.Tensor  # [N,2,H,W] (u, v) in frame 1 of every pixel of frame 2
@@ -363,7 +362,7 @@ class DacsacModel(nn.Module):
                 raise KeyError("this model's residual field lives in the boxes (residual_in_boxes, rigid_boxes): "
                                "give batch['boxes']")
             boxes = [batch["boxes"][b][t] for t in tgt for b in range(B)]
-        residual, mask, res_maps = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B, boxes)
+        residual, res_maps = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B, boxes)
         final = inverse_warp(I1, D2, T_21, KP, residual=residual, src_depth=D1)  # Eq. 2
         inconsistency = geometric_inconsistency(final.computed_depth, final.projected_depth)
         consistent = inconsistency_mask(inconsistency, self.inconsistency_threshold)
@@ -375,7 +374,6 @@ class DacsacModel(nn.Module):
             ego_depth=ego.depth,
             ego_valid=ego.valid,
             residual=residual,
-            motion_mask=mask,
             warped_image=final.image,
             valid=final.valid,
             pixels=final.pixels,
@@ -444,13 +442,12 @@ class DacsacModel(nn.Module):
         overrides: dict,
         B: int,
         boxes: list[torch.Tensor] | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor, AttentionMaps]:
+    ) -> tuple[torch.Tensor, AttentionMaps]:
         """Stage 2: T_res [P*B,3,H,W] from (I_hat_ego, D_hat_ego, I2, D2), zero when off, or the override;
-        its motion mask [P*B,1,H,W] (1 without one); the res DAM maps of the call [P*B,1,h,w] ({} when the
-        network did not run). `boxes` (the targets' boxes, pair-major P*B): the network's field is kept in
-        them (`residual_in_boxes`) or made one motion per box (`rigid_boxes`)."""
+        and the res DAM maps of the call [P*B,1,h,w] ({} when the network did not run). `boxes` (the targets'
+        boxes, pair-major P*B): the network's field is kept in them (`residual_in_boxes`) or made one motion
+        per box (`rigid_boxes`)."""
         H, W = I2.shape[-2:]
-        ones = I2.new_ones(I2.shape[0], 1, H, W)
         if "residual" in overrides:
             if not enabled:
                 raise ValueError("a residual override needs residual_enabled=True")
@@ -460,14 +457,13 @@ class DacsacModel(nn.Module):
                 raise ValueError(f"the residual override has no field for pairs {missing}")
             for p in pairs:
                 _check_override(f"residual[{p}]", given[p], (B, 3, H, W))
-            return torch.cat([given[p] for p in pairs]), ones, {}
+            return torch.cat([given[p] for p in pairs]), {}
         if not enabled:
-            return I2.new_zeros(I2.shape[0], 3, H, W), ones, {}
+            return I2.new_zeros(I2.shape[0], 3, H, W), {}
         field, mask, maps = self.motion_net.residual_parts(ego_image, ego_depth, I2, D2)
-        mask = ones if mask is None else mask
         if self.rigid_boxes:
-            return rigid_box_field(field, mask, boxes), mask, maps
-        residual = field * mask
+            return rigid_box_field(field, mask, boxes), maps
+        residual = field if mask is None else field * mask
         if self.residual_in_boxes:
             residual = residual * boxes_to_mask(boxes, H, W)
-        return residual, mask, maps
+        return residual, maps

@@ -10,7 +10,6 @@ from dacsac_lite.csac import csac_loss
 from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_loss, sample_at
 from dacsac_lite.objective import LossOptions, objective, objective_profile, photometric_evidence, ramped_weights
-from dacsac_lite.nets import MotionNet
 from dacsac_lite.pipeline import DacsacModel, gt_residual_overrides
 
 
@@ -67,43 +66,6 @@ def test_translation_normalisation_of_the_sparsity_term(street):
     assert torch.allclose(normalize_motion(field, total), field / rms, atol=1e-6)
     _, plain = objective(out, batch, {"mp": 1.0})
     assert torch.allclose(plain["mp"], motion_sparsity_loss(field))
-
-
-
-def test_mask_l1_adds_the_mean_motion_mask_to_the_sparsity_term(street):
-    batch, out = street
-    pair = out.pair(1, 0)
-    assert (pair.motion_mask == 1).all()  # a model without a motion mask: 1 everywhere
-    field = torch.zeros_like(pair.residual)
-    field[:, 2, 10:20, 30:60] = 0.5
-    mask = torch.zeros_like(pair.motion_mask, requires_grad=True)
-    with torch.no_grad():
-        mask[..., :24, :] = 1.0  # the top half on, the bottom half off: mean 0.5
-    out = dataclasses.replace(out, stacked=dataclasses.replace(out.stacked, residual=field, motion_mask=mask))
-    _, terms = objective(out, batch, {"mp": 2.0}, LossOptions(mask_l1=0.25))
-    assert torch.allclose(terms["mp"], 2.0 * (motion_sparsity_loss(field) + 0.25 * 0.5), atol=1e-6)
-    terms["mp"].backward()
-    assert torch.allclose(mask.grad, torch.full_like(mask, 2.0 * 0.25 / mask.numel()))  # every pixel pays alike
-    _, plain = objective(out, batch, {"mp": 2.0})
-    assert torch.allclose(plain["mp"], 2.0 * motion_sparsity_loss(field))
-    with pytest.raises(ValueError, match="mask_l1"):
-        LossOptions(mask_l1=-1.0)
-
-
-def test_the_motion_mask_reaches_the_outputs():
-    """model.motion_mask: PairFields.motion_mask is the sigmoid the residual field was multiplied by."""
-    seq = render_sequence(2, 48, 160, seed=3)
-    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
-    torch.manual_seed(0)
-    model = DacsacModel(preset="lite", motion_net=MotionNet("lite", motion_mask=True))
-    raw = torch.zeros(1, 4, 48, 160)
-    raw[:, 2], raw[:, 3, :, 80:] = 1.0, 30.0  # z everywhere, the mask logit 0 (left) and 30 (right)
-    model.motion_net.residual_decoder.forward = lambda features: raw
-    with torch.no_grad():
-        pair = model(batch, overrides={"depth": seq.depth[None], "pose": seq.cam_to_world[None]}, pairs=[(1, 0)]).pair(1, 0)
-    assert torch.allclose(pair.motion_mask[..., :80], torch.full((1, 1, 48, 80), 0.5))
-    assert (pair.motion_mask[..., 80:] == 1.0).all()
-    assert torch.allclose(pair.residual[:, 2, :, :80], 0.5 * pair.residual[:, 2, :, 80:], rtol=1e-6)
 
 
 def test_ramped_weights_grow_linearly_then_stay():
