@@ -185,6 +185,15 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
                                             200: 0.73 0.62 0.39  400: 0.61 0.79 0.42  600: 0.48 0.82 0.49
         + rigid_boxes, motion_mask, 300 of phase 2 then 300 of phase 3 with l1 ms 10, lambda_mr 1.0 and the gate
           (n1_300_300_rigid_mask)           300: 0.75 0.80 0.34  400: 0.86 0.54 0.41  600: 0.74 0.72 0.48
+        + rigid_boxes, motion_mask, l1 ms 10 in phase 2 (n1_p2_600_rigid_mask_msl1_10)
+                                            100: 1.00 0.21 0.00 (stopped): the total variation holds the field at zero,
+                                            as it does the dense one
+        rigid_boxes + motion_mask continued 600 steps of phase 2 (--init its last.pt; n1_p2_600_rigid_mask_cont)
+                                            +100: 0.45 0.79 0.47  +300: 0.47 0.84 0.45  +450: 0.41 0.85 0.50  +600: 0.36 0.85 0.53
+        `loss.mask_l1` (L_mp plus lambda x the mean motion mask, Dynamo-Depth's mask sparsity; tried, removed): from
+          zero, 0.1 or 1.0 keep the field at zero (200: 1.00 0.07 0.00; stopped); continued from the 600-step
+          weights with 1.0 (n1_rigid_mask_cont_ml1): +100 0.44 0.83 0.46, +300 0.50 0.84 0.44 (without: 0.47 0.84
+          0.45): no effect on the road under the cars
       rung 0 (supervised) with rigid_boxes and motion_mask (n0_sup_rigid_mask; with the mask alone 600: 0.45 0.97 0.42)
                                             100: 0.78 0.84 0.53  200: 0.42 0.90 0.48  400: 0.40 0.92 0.51  600: 0.44 0.93 0.47
       The rigid field meets the EPE ratio and cosine targets in 600 steps with a moving IoU of 0.45-0.49 (the dense
