@@ -484,12 +484,13 @@ def diagnose(cfg, checkpoint: Path) -> dict:
 
 
 def print_table(result: dict) -> None:
-    """One line per validation: step, EPE ratio, cosine, moving IoU and its baselines, L_p moving / static."""
+    """One line per validation: step, EPE ratio, cosine, static ratio, moving IoU and its baselines, L_p moving / static."""
     print(f"rung {result['rung']} {result['name']}: {' '.join(result['overrides']) or '(configs/synthetic.yaml)'}")
-    print("  step  epe_ratio  cosine  iou    box    otsu   true   Lp_mov Lp_stat abs_rel")
+    print("  step  epe_ratio  cosine  static  iou    box    otsu   true   Lp_mov Lp_stat abs_rel")
     for r in result["records"]:
         f = lambda k: r.get(k, float("nan"))  # noqa: E731
-        print(f"  {r['global_step']:>4}  {f('motion_epe_ratio'):9.3f}  {f('motion_cosine'):6.3f}  {f('motion_iou'):.3f}  "
+        print(f"  {r['global_step']:>4}  {f('motion_epe_ratio'):9.3f}  {f('motion_cosine'):6.3f}  "
+              f"{f('motion_static_ratio'):6.3f}  {f('motion_iou'):.3f}  "
               f"{f('motion_iou_box'):.3f}  {f('motion_iou_otsu'):.3f}  {f('motion_iou_true'):.3f}  "
               f"{f('photometric_moving'):.3f}  {f('photometric_static'):.3f}   {f('abs_rel'):.3f}")
 

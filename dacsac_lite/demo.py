@@ -176,7 +176,7 @@ def train_demo(
           f"constant depth {metrics['abs_rel_constant']:.3f}")
     m = {k: ("n/a" if math.isnan(v) else f"{v:.3f}") for k, v in metrics.items() if k.startswith("motion_")}
     print(f"  residual motion on the moving cars: EPE {m['motion_epe']} m, {m['motion_epe_ratio']} x a zero field's; "
-          f"cosine {m['motion_cosine']}")
+          f"cosine {m['motion_cosine']}; static pixels in the boxes move {m['motion_static_ratio']} x the cars' speed")
     print(f"  moving-car IoU {m['motion_iou']} (box alone {m['motion_iou_box']}, Otsu foreground {m['motion_iou_otsu']}, "
           f"CSAC on the true field {m['motion_iou_true']}); {metrics['steps']} steps, {metrics['wall_time_s']:.0f} s")
     print(f"wrote {out / 'metrics.json'}, {out / 'report.png'}, {out / 'checkpoint.pt'}")

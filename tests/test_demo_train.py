@@ -48,7 +48,7 @@ def test_metrics_are_finite_and_beat_a_constant_depth(demo):
     assert metrics["abs_rel"] < metrics["abs_rel_constant"]
     assert 0.0 <= metrics["motion_iou"] <= 1.0 and metrics["steps"] == 62
     for key in ("motion_epe", "motion_epe_zero", "motion_epe_ratio", "motion_cosine", "motion_iou_box",
-                "motion_iou_otsu", "motion_iou_true"):
+                "motion_iou_otsu", "motion_iou_true", "motion_static_ratio"):
         assert key in metrics, key
     assert metrics["motion_epe_zero"] > 0 and metrics["motion_epe_ratio"] > 0  # moving cars are in view
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.data.folders import SequenceFolder
 from dacsac_lite.data.synthetic import write_dataset
 from dacsac_lite.pipeline import DacsacModel, gt_residual_overrides
@@ -80,3 +81,24 @@ def test_motion_metrics_of_the_true_and_of_a_zero_field(street):
     for key in ("motion_iou_box", "motion_iou_otsu", "motion_iou_true"):  # the baselines do not depend on the field
         assert zero[key] == pytest.approx(true[key])
     assert true["motion_iou"] > true["motion_iou_box"] and true["motion_iou"] > true["motion_iou_otsu"]
+    assert true["motion_static_ratio"] == 0.0 and zero["motion_static_ratio"] == 0.0
+
+
+class BoxFillingModel(TruthModel):
+    """True depth and poses; every pixel of a box (road, background, other cars) moves by 0.5 m along z."""
+
+    def forward(self, batch, residual_enabled=True, overrides=None):
+        overrides = {"depth": batch["gt_depth"], "pose": batch["gt_pose"]}
+        H, W = batch["images"].shape[-2:]
+        field = {}
+        for a, b in [(2, 1), (1, 0)]:
+            inside = boxes_to_mask([boxes[b] for boxes in batch["boxes"]], H, W).float()  # [B,1,H,W]
+            field[(a, b)] = torch.cat([torch.zeros_like(inside), torch.zeros_like(inside), 0.5 * inside], dim=1)
+        return self.model(batch, residual_enabled=True, overrides={**overrides, "residual": field}, pairs=[(2, 1), (1, 0)])
+
+
+def test_the_static_ratio_sees_a_field_that_fills_the_boxes(street):
+    metrics = validate(BoxFillingModel(), evenly_spaced_batches(street, 0, 2))
+    speed = metrics["motion_epe_zero"]  # the mean true motion of the moving pixels
+    assert metrics["motion_static_ratio"] == pytest.approx(0.5 / speed, rel=1e-5)  # |T_res| = 0.5 on every static box pixel
+    assert metrics["motion_iou"] == pytest.approx(metrics["motion_iou_box"], abs=1e-6)  # the IoU sees only the box

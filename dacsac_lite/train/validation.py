@@ -10,7 +10,11 @@ For each validation snippet (target = middle frame `t`):
 - residual motion (`eval.motionseg.MotionErrors`): the field of the pair (t+1 -> t), scaled by the depth's
   median scale, against `gt_residual` on the moving pixels: end-point error in metres (`motion_epe`), that of
   a zero field (`motion_epe_zero`), their ratio (`motion_epe_ratio`, 1 = no better than no motion) and the
-  mean cosine between the vectors (`motion_cosine`);
+  mean cosine between the vectors (`motion_cosine`); and the motion the field gives the static pixels inside
+  the boxes (road, background, parked cars), mean |T_res| there over the mean true motion of the moving pixels
+  (`motion_static_ratio`: 0 for no motion and for the truth; a field that fills each box with its car's
+  motion scores about the share of static pixels in a box times the car's relative speed -- the IoU alone
+  cannot see it, since every box pixel is then an inlier);
 - moving-object segmentation (`eval.motionseg.moving_object_ious`, mean over the moving cars that have a
   box): CSAC (`csac_loss`) on the scaled field inside the boxes of frame t, `motion_segmentation` of its
   inlier map where a box whose refined fg motion is below `MIN_MOTION` yields nothing (`motion_iou`); beside
@@ -35,6 +39,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from dacsac_lite.csac import CSACResult, motion_segmentation
+from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.data.folders import collate_snippets
 from dacsac_lite.eval.depth import DepthProtocol, evaluate_depth, median_scale, no_crop
 from dacsac_lite.eval.motionseg import MIN_MOTION, MotionErrors, box_union, moving_object_ious
@@ -105,6 +110,7 @@ class MotionValidation:
         self.errors = MotionErrors()
         self.ious: dict[str, list[np.ndarray]] = {"": [], "_box": [], "_otsu": [], "_true": []}
         self.photometric: dict[str, list[float]] = {"moving": [], "static": []}
+        self.static_motion, self.static_pixels = 0.0, 0  # sum of |T_res| on the static box pixels, their count
 
     def add(self, outputs: PipelineOutput, batch: Mapping) -> None:
         """One batch with `gt_depth`, `gt_instance`, `gt_moving`, `gt_residual` (residual branch on)."""
@@ -122,6 +128,9 @@ class MotionValidation:
             for p, g, m in zip(residual.cpu().numpy(), gt.cpu().numpy(), moving.cpu().numpy()):
                 self.errors.add(p, g, m)
             true = motion_segmentation(csac_at(gt, depth, boxes, self.options), min_motion=MIN_MOTION, boxes=boxes)
+            static = boxes_to_mask(boxes, *moving.shape[-2:]).to(moving.device)[:, 0] & ~moving  # [B,H,W]
+            self.static_motion += float(residual.norm(dim=1)[static].sum())
+            self.static_pixels += int(static.sum())
         else:
             true = None
         H, W = moving.shape[-2:]
@@ -139,9 +148,13 @@ class MotionValidation:
                 self.photometric[name].append(float(error[mask].mean()))
 
     def summary(self) -> dict[str, float]:
-        """`motion_epe`, `motion_epe_zero`, `motion_epe_ratio`, `motion_cosine`, `motion_iou[_box|_otsu|_true]`, ..."""
+        """`motion_epe`, `motion_epe_zero`, `motion_epe_ratio`, `motion_cosine`, `motion_static_ratio`,
+        `motion_iou[_box|_otsu|_true]`, ..."""
         errors = self.errors.summary()
         metrics = {f"motion_{k}": v for k, v in errors.items() if k != "pixels"}
+        moving_speed = errors["epe_zero"]  # the mean true motion of the moving pixels
+        metrics["motion_static_ratio"] = (self.static_motion / self.static_pixels / moving_speed
+                                          if self.static_pixels and moving_speed > 0 else math.nan)
         for suffix, parts in self.ious.items():
             ious = np.concatenate(parts) if parts else np.zeros(0)
             metrics[f"motion_iou{suffix}"] = float(ious.mean()) if ious.size else math.nan
