@@ -190,10 +190,22 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
                                             as it does the dense one
         rigid_boxes + motion_mask continued 600 steps of phase 2 (--init its last.pt; n1_p2_600_rigid_mask_cont)
                                             +100: 0.45 0.79 0.47  +300: 0.47 0.84 0.45  +450: 0.41 0.85 0.50  +600: 0.36 0.85 0.53
+        then phase 3 (the paper's lambda_mr 0.2 with R's mp 0.17 and g 30) 300 steps from the 1200-step weights
+          (n1_rigid_mask_1200_p3)           +150: 0.36 0.86 0.59  +300: 0.35 0.86 0.59
+          -- not a segmentation: the pictures show |T_res| a hard rectangle in every box, parked cars' boxes
+          included, and `motion_static_ratio` (new: mean |T_res| on the static pixels inside the boxes over the
+          moving cars' mean true motion; 0 for no motion and for the truth) rises to 0.19 from 0.07 before phase 3.
+          A likely reason (not measured apart): with one vector per box both of Eq. 5's sets hold multiples of the
+          same vector, the background's refined vector is the fast one as soon as most of the box moves, and then
+          Eq. 5 only pushes up -- the mask to 1 on the whole box, which is what the IoU rewards (box alone 0.62).
+        motion_static_ratio of the 600-step checkpoints above: dense R 0.11, rigid without mask 0.11, rigid with
+          mask 0.07 (1200 steps: 0.07)
         `loss.mask_l1` (L_mp plus lambda x the mean motion mask, Dynamo-Depth's mask sparsity; tried, removed): from
           zero, 0.1 or 1.0 keep the field at zero (200: 1.00 0.07 0.00; stopped); continued from the 600-step
           weights with 1.0 (n1_rigid_mask_cont_ml1): +100 0.44 0.83 0.46, +300 0.50 0.84 0.44 (without: 0.47 0.84
           0.45): no effect on the road under the cars
+      rung 0 with the mask logit times 10 before its sigmoid (a sharper mask; an out-of-repo edit, n0_sup_rigid_mask_s10):
+                                            200: 0.73 0.22 0.22  400: 0.63 0.16 0.25  600: 0.63 0.23 0.24 (worse; not kept)
       rung 0 (supervised) with rigid_boxes and motion_mask (n0_sup_rigid_mask; with the mask alone 600: 0.45 0.97 0.42)
                                             100: 0.78 0.84 0.53  200: 0.42 0.90 0.48  400: 0.40 0.92 0.51  600: 0.44 0.93 0.47
       The rigid field meets the EPE ratio and cosine targets in 600 steps with a moving IoU of 0.45-0.49 (the dense
