@@ -23,6 +23,7 @@ phase 2 (no L_mr) then `--steps` of phase 3, as the paper's scheme orders them. 
     python benchmarks/bench_motion_ladder.py --rung 3 --phase2-steps 100 --steps 50 --name demo   # demo schedule
     python benchmarks/bench_motion_ladder.py --profile [--recipe]                        # no training
     python benchmarks/bench_motion_ladder.py --recipe --diagnose runs/ladder/NAME/last.pt  # where the IoU is lost
+    python benchmarks/bench_motion_ladder.py --recipe --spread                           # a car's vector on its box?
     python benchmarks/bench_motion_ladder.py --quick                                     # smoke run
 
 Writes benchmarks/results/ladder/<name>.json (config overrides, every validation record, s/step).
@@ -198,6 +199,15 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
           A likely reason (not measured apart): with one vector per box both of Eq. 5's sets hold multiples of the
           same vector, the background's refined vector is the fast one as soon as most of the box moves, and then
           Eq. 5 only pushes up -- the mask to 1 on the whole box, which is what the IoU rewards (box alone 0.62).
+        the same with `loss.mr_gate` photometric (n1_rigid_mask_1200_p3_gate): +150 0.33 0.87 0.53, static ratio 0.07
+          (0.07 before): the gate keeps Eq. 5 off the pixels that do not show motion, the boxes are not filled, and
+          the IoU stays at the 1200-step field's.
+        Why nothing cuts the mask under a car (`--recipe --spread`, true depth and pose, the 24 validation snippets):
+          L_p / L_g of no motion 0.2101 / 0.00660, of the truth 0.1822 / 0.00395, of the truth with each moving car's
+          mean vector also on the road and background of its tight box 0.1844 / 0.00378. Spreading the car over its
+          box costs L_p 0.0022 (8 % of what the truth gains over no motion) and *lowers* L_g; with the recipe's
+          lambda_g 30 the box-filled field is the cheaper one (-0.0029), with the paper's lambda_g 1 the truth is
+          (by 0.0020). The weight that lets rung 1 learn the motion along the viewing ray also pays for the spread.
         motion_static_ratio of the 600-step checkpoints above: dense R 0.11, rigid without mask 0.11, rigid with
           mask 0.07 (1200 steps: 0.07)
         `loss.mask_l1` (L_mp plus lambda x the mean motion mask, Dynamo-Depth's mask sparsity; tried, removed): from
@@ -433,6 +443,39 @@ def profile(root: Path, out: Path, overrides: list[str], phase: int = 3) -> dict
     return table
 
 
+def box_filled(truth: torch.Tensor, instance: torch.Tensor, moving: torch.Tensor) -> torch.Tensor:
+    """The true field [B,3,H,W] with each moving car's mean vector also on the road and background of its tight box."""
+    field = truth.clone()
+    for b in range(truth.shape[0]):
+        for k in torch.unique(instance[b][moving[b]]).tolist():
+            car = instance[b] == k
+            ys, xs = car.nonzero(as_tuple=True)
+            box = torch.zeros_like(car)
+            box[ys.min():ys.max() + 1, xs.min():xs.max() + 1] = True
+            field[b][:, box & (instance[b] == 0)] = truth[b][:, car].mean(1, keepdim=True)
+    return field
+
+
+def spread(root: Path, out: Path, overrides: list[str]) -> dict[str, dict[str, float]]:
+    """L_p and L_g (true depth and pose) of no motion, the true field and `box_filled`, over the validation snippets."""
+    cfg = rung_config(1, root, out / "spread", {2: 1}, 1, overrides)
+    trainer = Trainer(cfg)
+    batches = list(trainer.validation_batches())
+    table: dict[str, dict[str, float]] = {}
+    with torch.no_grad():
+        for batch in batches:
+            truth = gt_residual_overrides(batch["gt_residual"])
+            fields = {"zero": {k: 0 * v for k, v in truth.items()}, "truth": truth,
+                      "box-filled": {(a, b): box_filled(v, batch["gt_instance"][:, b, 0], batch["gt_moving"][:, b, 0])
+                                     for (a, b), v in truth.items()}}
+            for name, residual in fields.items():
+                outputs = trainer.model(batch, overrides={**oracle_overrides(batch, ["depth", "pose"]), "residual": residual},
+                                        pairs=list(truth))
+                for k, v in objective(outputs, batch, {"p": 1.0, "g": 1.0}, cfg.loss)[1].items():
+                    table.setdefault(name, {})[k] = table.get(name, {}).get(k, 0.0) + float(v) / len(batches)
+    return table
+
+
 def inliers_not_car(inliers: torch.Tensor, car: torch.Tensor, margin: float = 0.1) -> float:
     """Share of the inliers [H,W] inside the car's [H,W] tight box (grown by `margin` a side) that are not the car."""
     ys, xs = car.nonzero(as_tuple=True)
@@ -523,6 +566,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smoke run: rung 1, 4 steps, tiny data")
     parser.add_argument("--profile", action="store_true", help="no training: the objective from no motion to the truth")
     parser.add_argument("--profile-phase", type=int, choices=[2, 3], default=3, help="whose weights --profile uses")
+    parser.add_argument("--spread", action="store_true",
+                        help="no training: L_p and L_g of no motion, the truth, and the truth spread over each car's box")
     parser.add_argument("--diagnose", type=Path, default=None, metavar="CKPT",
                         help="no training: where this rung-N checkpoint loses the moving IoU (see `diagnose`)")
     args = parser.parse_args()
@@ -542,6 +587,10 @@ def main() -> None:
         print("    a  " + "  ".join(f"{k:>7}" for k in keys))
         for a, row in table.items():
             print(f"  {a:4.2f} " + "  ".join(f"{row[k]:7.4f}" for k in keys))
+        return
+    if args.spread:
+        for name, row in spread(args.data, args.out, args.set).items():
+            print(f"{name:>10}  " + "  ".join(f"L_{k} {v:.5f}" for k, v in row.items()))
         return
     if args.diagnose:
         cfg = rung_config(args.rung or 1, args.data, args.out / "diagnose", {3: 1}, 1, args.set)
