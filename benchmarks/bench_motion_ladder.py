@@ -214,6 +214,13 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
           zero, 0.1 or 1.0 keep the field at zero (200: 1.00 0.07 0.00; stopped); continued from the 600-step
           weights with 1.0 (n1_rigid_mask_cont_ml1): +100 0.44 0.83 0.46, +300 0.50 0.84 0.44 (without: 0.47 0.84
           0.45): no effect on the road under the cars
+      the <= 600-step schedules with rigid_boxes + motion_mask and phase 3 with R's mp 0.17 and g 30 (the paper's lambda_mr
+      0.2; the static ratio at the end in brackets):
+        400 + 200 (n1_400_200_rigid_mask)         400: 0.76 0.59 0.41  500: 0.43 0.81 0.58  600: 0.46 0.77 0.55 [0.17]
+        300 + 300 (n1_300_300_rigid_mask_p3)      400: 0.76 0.64 0.52  500: 0.57 0.74 0.53  600: 0.55 0.74 0.56 [0.16]
+        400 + 200 with mr_gate (n1_400_200_rigid_mask_gate)
+                                                  500: 0.46 0.81 0.45  550: 0.56 0.76 0.39  600: 0.44 0.82 0.43 [0.07]
+        (the first two fill their boxes, as above; with the gate the IoU is that of phase 2 alone)
       rung 0 with the mask logit times 10 before its sigmoid (a sharper mask; an out-of-repo edit, n0_sup_rigid_mask_s10):
                                             200: 0.73 0.22 0.22  400: 0.63 0.16 0.25  600: 0.63 0.23 0.24 (worse; not kept)
       rung 0 (supervised) with rigid_boxes and motion_mask (n0_sup_rigid_mask; with the mask alone 600: 0.45 0.97 0.42)
