@@ -171,12 +171,14 @@ def inconsistency_mask(inconsistency: torch.Tensor, threshold: float = INCONSIST
 
 
 def auto_mask(
-    target: torch.Tensor, source: torch.Tensor, warped: torch.Tensor, gammas: tuple[float, float] = PAPER_GAMMAS
+    target: torch.Tensor, source: torch.Tensor, warped: torch.Tensor, gammas: tuple[float, float] = PAPER_GAMMAS,
+    window: int = SSIM_WINDOW,
 ) -> torch.Tensor:
     """Monodepth2's auto-mask: True where the warped source fits the target better than the unwarped one.
 
     target, source, warped [B,3,H,W] -> bool [B,1,H,W]. Pixels where the unwarped source already fits at
-    least as well (static scenes, objects moving with the camera, textureless regions) are False.
+    least as well (static scenes, objects moving with the camera, textureless regions) are False. Both
+    errors are `photometric_error` with `gammas` and SSIM's `window`, the settings of the L_p it masks.
 
     >>> target = torch.rand(1, 3, 4, 4, generator=torch.Generator().manual_seed(0))
     >>> bool(auto_mask(target, target, target).any())  # a static scene: the unwarped source fits as well
@@ -185,7 +187,7 @@ def auto_mask(
     True
     """
     _check("source", source, "B,3,H,W", check_shape(target, "B,3,H,W", "target"))
-    return photometric_error(target, warped, gammas) < photometric_error(target, source, gammas)
+    return photometric_error(target, warped, gammas, window) < photometric_error(target, source, gammas, window)
 
 
 def photometric_loss(

@@ -160,19 +160,22 @@ def _frame_boxes(batch: Mapping, frames: list[int]) -> list[torch.Tensor]:
 
 
 @torch.no_grad()
-def photometric_evidence(outputs: PipelineOutput, gammas: tuple[float, float] = PAPER_GAMMAS) -> torch.Tensor:
+def photometric_evidence(
+    outputs: PipelineOutput, gammas: tuple[float, float] = PAPER_GAMMAS, window: int = SSIM_WINDOW
+) -> torch.Tensor:
     """1 where a pair's final warp fits its target better than the ego-motion warp alone, else 0 -> [P*B,1,H,W].
 
     The weight of Eq. 5's foreground term with `loss.mr_gate` "photometric" (a departure): Monodepth2's
     `auto_mask` with the rigid warp (`inverse_warp` without the residual, the final warp's resampling) as the
     reference, on the pixels the final warp keeps. Where the residual does not change what the warp sees (a
     textureless road under a car, motion along the viewing ray of a far car, a zero field) it is 0.
+    `gammas`, `window`: L_p's settings (`loss.gammas`, `loss.ssim_window`).
     """
     f = outputs.stacked
     sources, targets = [a for a, _ in outputs.pair_keys], [b for _, b in outputs.pair_keys]
     K = outputs.K.repeat(len(sources), 1, 1)
     rigid = inverse_warp(_frames(outputs.images, sources), _frames(outputs.depths, targets), f.T_2_to_1, K).image
-    better = auto_mask(_frames(outputs.images, targets), rigid, f.warped_image, gammas)
+    better = auto_mask(_frames(outputs.images, targets), rigid, f.warped_image, gammas, window)
     return (better & f.valid).to(f.residual.dtype)
 
 
@@ -203,7 +206,7 @@ def objective(
     def photometric() -> torch.Tensor:
         mask = valid
         if options.auto_mask:
-            mask = mask & auto_mask(I2, _frames(outputs.images, sources), f.warped_image, gammas)
+            mask = mask & auto_mask(I2, _frames(outputs.images, sources), f.warped_image, gammas, options.ssim_window)
         args = (mask, f.inconsistency, options.inconsistency_threshold, gammas, options.ssim_window)
         terms = [photometric_loss(I2, f.warped_image, *args)]
         for sigma in options.photometric_blur:
@@ -228,7 +231,7 @@ def objective(
         return motion_consistency_loss(f.T_2_to_1, residual, f.T_1_to_2, reverse_residual, f.pixels, mask)
 
     def regularization() -> torch.Tensor:
-        fg_weight = photometric_evidence(outputs, gammas) if options.mr_gate == "photometric" else None
+        fg_weight = photometric_evidence(outputs, gammas, options.ssim_window) if options.mr_gate == "photometric" else None
         return motion_regularization_loss(residual, D2, _frame_boxes(batch, targets), attract=options.csac_attract,
                                           fg_weight=fg_weight, **options.csac_options())
 

@@ -8,7 +8,7 @@ import torch
 
 from dacsac_lite.csac import csac_loss
 from dacsac_lite.data.synthetic import render_sequence
-from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_loss, sample_at
+from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_error, photometric_loss, sample_at
 from dacsac_lite.objective import LossOptions, objective, objective_profile, photometric_evidence, ramped_weights
 from dacsac_lite.pipeline import DacsacModel, gt_residual_overrides
 
@@ -52,6 +52,20 @@ def test_l1_only_photometric_and_ssim_window(street):
     _, w7 = objective(out, batch, {"p": 1.0}, LossOptions(ssim_window=7))
     assert not torch.allclose(w3["p"], w7["p"])
 
+
+def test_the_auto_mask_uses_the_ssim_window_of_l_p(street):
+    batch, out = street
+    pair = out.pair(1, 0)
+    target, source, gammas = batch["images"][:, 0], batch["images"][:, 1], (0.3, 1.5)
+
+    def masked(window):  # Monodepth2's comparison, written out with the window of L_p
+        better = photometric_error(target, pair.warped_image, gammas, window) < photometric_error(target, source, gammas, window)
+        return pair.valid & pair.ego_valid & better
+
+    assert (masked(7) != masked(3)).any()  # the window changes which pixels the mask keeps
+    _, terms = objective(out, batch, {"p": 1.0}, LossOptions(auto_mask=True, ssim_window=7))
+    by_hand = photometric_loss(target, pair.warped_image, masked(7), pair.inconsistency, None, gammas, 7)
+    assert torch.allclose(terms["p"], by_hand, atol=1e-6)
 
 def test_translation_normalisation_of_the_sparsity_term(street):
     batch, out = street
