@@ -202,7 +202,7 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
         the same with `loss.mr_gate` photometric (n1_rigid_mask_1200_p3_gate): +150 0.33 0.87 0.53, static ratio 0.07
           (0.07 before): the gate keeps Eq. 5 off the pixels that do not show motion, the boxes are not filled, and
           the IoU stays at the 1200-step field's. With lambda_g 1 (the paper's) instead of 30 in that phase 3
-          (n1_rigid_mask_1200_p3_gate_g1): +150 0.44 0.84 0.50, +300 0.42 0.85 0.52, static ratio 0.07: the
+          (n1_rigid_mask_1200_p3_gate_g1): +150 0.44 0.84 0.49, +300 0.42 0.85 0.52, static ratio 0.07: the
           truth is then cheaper than the spread field (below), yet L_p does not cut the mask either, and the EPE
           is worse.
         Why nothing cuts the mask under a car (`--recipe --spread`, true depth and pose, the 24 validation snippets):
