@@ -178,6 +178,10 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
         + rigid_boxes, motion_mask          200: 0.77 0.38 0.35  400: 0.76 0.59 0.41  600: 0.46 0.83 0.45
           (n1_p2_600_rigid_mask; --diagnose at 600: car cosine 0.91, |v| ratio 0.52, inlier share 0.49, inliers
           around a car not the car 0.24, cars without inliers 0.09)
+          three seeds (`train.seed` 0 / 1 / 2; the same data and validation; n1_p2_600_rigid_mask_seed1, _seed2):
+                                            600: 0.46 0.83 0.45 / 0.49 0.78 0.36 / 0.46 0.78 0.40 (IoU 0.40 +- 0.04)
+          the dense R field with the same seeds (n1_p2_600_seed1, _seed2):
+                                            600: 0.43 0.89 0.16 / 0.49 0.85 0.17 / 0.48 0.88 0.14 (IoU 0.16 +- 0.01)
         + rigid_boxes, no mask              100: 0.96 0.11 0.44  200: 0.79 0.36 0.49  400: 0.61 0.87 0.50  600: 0.52 0.81 0.53
           (n1_p2_600_rigid: every pixel of a box on one vector, so every box pixel is an inlier and the IoU is the
           box's whenever the box moves at least MIN_MOTION, whatever the direction: 0.44 at step 100 with a
