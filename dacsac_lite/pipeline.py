@@ -226,7 +226,8 @@ def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: lis
     `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): box k's translation is the weighted mean
     `v_k = sum_p w_p f_p / sum_p w_p` of the field over its pixels, and each of them moves by `w_p v_k`; pixels
     outside every box do not move. A pixel in several boxes takes the largest box's motion (the nearer object
-    occludes the farther, smaller one). `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC.
+    occludes the farther, smaller one). `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC (a box outside
+    the image moves nothing). NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
 
     >>> field = torch.zeros(1, 3, 2, 4)
     >>> field[0, 2, :, 1] = 1.0  # a box over columns 0-1: its mean motion along z is 0.5
@@ -236,6 +237,8 @@ def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: lis
     B, _, H, W = field.shape
     weight = torch.ones_like(field[:, :1]) if weight is None else weight
     check_shape(weight, "B,1,H,W", "weight", {"B": B, "H": H, "W": W})
+    check_finite("field", field)
+    check_finite("weight", weight)
     px = box_pixels(boxes, H, W, field.device)
     K = len(px.count)
     f = field.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel]  # [P,3]
@@ -460,10 +463,10 @@ class DacsacModel(nn.Module):
             return torch.cat([given[p] for p in pairs]), {}
         if not enabled:
             return I2.new_zeros(I2.shape[0], 3, H, W), {}
-        field, mask, maps = self.motion_net.residual_parts(ego_image, ego_depth, I2, D2)
         if self.rigid_boxes:
+            field, mask, maps = self.motion_net.residual_parts(ego_image, ego_depth, I2, D2)
             return rigid_box_field(field, mask, boxes), maps
-        residual = field if mask is None else field * mask
+        residual, maps = self.motion_net.residual(ego_image, ego_depth, I2, D2, with_attention=True)
         if self.residual_in_boxes:
             residual = residual * boxes_to_mask(boxes, H, W)
         return residual, maps

@@ -435,4 +435,8 @@ def test_rigid_box_field_overlap_gradient_and_no_boxes():
     assert (empty == 0).all() and empty.requires_grad
     with pytest.raises(ValueError, match="weight"):
         rigid_box_field(field, torch.ones(1, 1, 3, 4), [torch.tensor([big])])
+    with pytest.raises(ValueError, match="field contains NaN"):
+        rigid_box_field(torch.full((1, 3, 4, 4), float("nan")), None, [torch.tensor([big])])
+    with pytest.raises(ValueError, match="NaN"):
+        rigid_box_field(field, None, [torch.tensor([[0.0, 0.0, float("nan"), 4.0]])])
 
