@@ -315,11 +315,13 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from dacsac_lite.csac import box_pixels, contrastive_penalty, magnitude
+from dacsac_lite.csac import box_pixels, contrastive_penalty, magnitude, motion_segmentation
 from dacsac_lite.data import format as fmt
 from dacsac_lite.data.synthetic import write_dataset
+from dacsac_lite.eval.motionseg import MIN_MOTION, box_union, mask_iou, matched_moving_objects
 from dacsac_lite.objective import objective, objective_profile
 from dacsac_lite.pipeline import gt_residual_overrides, oracle_overrides
 from dacsac_lite.train.checkpoint import save_checkpoint
@@ -332,6 +334,7 @@ CONFIG = Path(__file__).resolve().parents[1] / "configs" / "synthetic.yaml"
 RESULTS = Path(__file__).resolve().parent / "results" / "ladder"
 TRAIN_SEED, VAL_SEED = 1, 7  # the demo's training streets (its `write_dataset(..., seed + 1)`), unseen ones
 ORACLE = {1: ["depth", "pose"], 2: ["pose"], 3: []}
+SIZE_BINS = ((0, 50), (50, 150), (150, 400), (400, None))  # `diagnose`'s car sizes, pixels at 208 x 64
 # the motion recipe of the table below (each a departure, a named option; configs/synthetic.yaml keeps the paper's)
 RECIPE = ["loss.weights.phase2.mp=0.17", "loss.weights.phase2.g=30", "loss.csac_relative_floor=0.3",
           "model.residual_in_boxes=true"]
@@ -510,11 +513,16 @@ def diagnose(cfg, checkpoint: Path) -> dict:
     L_mr's fg term pushes up), and the share of fg / bg pixels where Eq. 5's gradient is alive
     (alpha p (1 - p) > 0.3 of d penalty / d gap; the sigmoid is flat elsewhere) and where it is saturated (gap > 0.5).
     A pixel in two boxes takes the union Otsu mask (`CSACResult.fg_mask`): an approximation where boxes overlap.
+    By car size (`SIZE_BINS`, the car's pixels) and by direction (approaching the camera, true t_z < 0, or
+    receding): how many moving cars with a box, their mean moving IoU (`validate`'s), that of CSAC on the true
+    field, and the median cosine of each car's mean vector with its mean true vector.
     """
     trainer = Trainer(cfg, init=checkpoint)
     model, o = trainer.model.eval(), cfg.loss
     cars: dict[str, list[float]] = {"cosine": [], "magnitude_ratio": [], "inlier_share": [], "inliers_not_car": []}
     px_stats: dict[str, list[torch.Tensor]] = {k: [] for k in ("fg_not_car", "fg_alive", "fg_saturated", "bg_alive", "bg_saturated")}
+    sizes, true_z = [], []  # per moving car with a box: its pixels, its mean true motion along the optical axis
+    per_car = {"iou": [], "true_iou": [], "cosine": []}  # ... its IoU, that of the truth, the cosine of its mean vectors
     with torch.no_grad():
         for batch in trainer.validation_batches():
             batch = to_device(batch, trainer.device)
@@ -525,6 +533,18 @@ def diagnose(cfg, checkpoint: Path) -> dict:
             boxes = [b[t] for b in batch["boxes"]]
             result = csac_at(residual, depth, boxes, o)
             truth, instance, moving = batch["gt_residual"][:, t], batch["gt_instance"][:, t, 0], batch["gt_moving"][:, t, 0]
+            segs = {"iou": motion_segmentation(result, min_motion=MIN_MOTION, boxes=boxes),
+                    "true_iou": motion_segmentation(csac_at(truth, depth, boxes, o), min_motion=MIN_MOTION, boxes=boxes)}
+            for b in range(len(boxes)):
+                inst, box_np = instance[b].cpu().numpy(), boxes[b].cpu().numpy()
+                for k, box in matched_moving_objects(inst, moving[b].cpu().numpy(), box_np):
+                    car, inside = inst == k, box_union(box, *inst.shape)
+                    sizes.append(int(car.sum()))
+                    for key, seg in segs.items():
+                        per_car[key].append(mask_iou(seg[b, 0].cpu().numpy() & inside, car))
+                    p, g = residual[b][:, torch.from_numpy(car)].mean(1), truth[b][:, torch.from_numpy(car)].mean(1)
+                    per_car["cosine"].append(float(torch.nn.functional.cosine_similarity(p, g, dim=0)))
+                    true_z.append(float(g[2]))
             for b in range(len(boxes)):
                 for k in torch.unique(instance[b][moving[b]]).tolist():
                     car = instance[b] == k
@@ -549,6 +569,14 @@ def diagnose(cfg, checkpoint: Path) -> dict:
     summary.update({k: round(float(torch.cat(v).mean()), 3) for k, v in px_stats.items()})
     summary["car_without_inliers"] = round(float((torch.tensor(cars["inlier_share"]) < 0.05).float().mean()), 3)
     summary["moving_cars"] = len(cars["cosine"])
+    sizes, true_z, per_car = np.array(sizes), np.array(true_z), {k: np.array(v) for k, v in per_car.items()}
+    groups = {f"cars_{lo}-{hi}px" if hi else f"cars_{lo}+px": (sizes >= lo) & (sizes < (hi or np.inf)) for lo, hi in SIZE_BINS}
+    groups.update({"cars_approaching": true_z < 0, "cars_receding": true_z >= 0})
+    for name, sel in groups.items():
+        summary[name] = {"cars": int(sel.sum()), **({"iou": round(float(per_car["iou"][sel].mean()), 3),
+                                                    "true_iou": round(float(per_car["true_iou"][sel].mean()), 3),
+                                                    "cosine_median": round(float(np.median(per_car["cosine"][sel])), 3)}
+                                                 if sel.any() else {})}
     return summary
 
 

@@ -171,6 +171,16 @@ def box_pixels(boxes: list[torch.Tensor], height: int, width: int, device: torch
     return BoxPixels(box_index, count, box, pixel)
 
 
+def owned_rows(px: BoxPixels, num_pixels: int) -> torch.Tensor:
+    """Which packed rows own their pixel -> bool [P]: a pixel in several boxes belongs to the largest of them
+    (the nearer object occludes the farther, smaller one), between boxes of one size to the later one.
+    `num_pixels`: B*H*W, the length of the flat pixel index."""
+    K = len(px.count)
+    key = px.count[px.box] * max(K, 1) + px.box
+    owner = torch.full((num_pixels,), -1, dtype=torch.long, device=px.pixel.device)
+    return key == owner.scatter_reduce(0, px.pixel, key, "amax")[px.pixel]
+
+
 def per_row(table: torch.Tensor, px: BoxPixels) -> torch.Tensor:
     """Look up a per-box table [K,...] for every packed row -> [P,...]."""
     return table.index_select(0, px.box)

@@ -37,7 +37,7 @@ import torch
 import torch.nn as nn
 
 from dacsac_lite.csac import CSACResult, csac_loss
-from dacsac_lite.csac_kernels import box_pixels
+from dacsac_lite.csac_kernels import box_pixels, owned_rows
 from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
@@ -223,10 +223,10 @@ RIGID_EPS = 1e-8  # least mask weight of a box in `rigid_box_field`'s mean (a bo
 def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor]) -> torch.Tensor:
     """One translation per detection box (Insta-DM's rigid object motion): field [B,3,H,W] -> [B,3,H,W].
 
-    `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): box k's translation is the weighted mean
-    `v_k = sum_p w_p f_p / sum_p w_p` of the field over its pixels, and each of them moves by `w_p v_k`; pixels
-    outside every box do not move. A pixel in several boxes takes the largest box's motion (the nearer object
-    occludes the farther, smaller one). `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC (a box outside
+    `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): each box pixel belongs to one box, the
+    largest box over it (the nearer object occludes the farther, smaller one); box k's translation is the
+    weighted mean `v_k = sum_p w_p f_p / sum_p w_p` of the field over the pixels it owns, and each of them moves
+    by `w_p v_k`; pixels outside every box do not move. `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC (a box outside
     the image moves nothing). NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
 
     >>> field = torch.zeros(1, 3, 2, 4)
@@ -241,13 +241,12 @@ def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: lis
     check_finite("weight", weight)
     px = box_pixels(boxes, H, W, field.device)
     K = len(px.count)
+    own = owned_rows(px, B * H * W)  # [P]
     f = field.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel]  # [P,3]
     w = weight.reshape(-1)[px.pixel]  # [P]
-    total = field.new_zeros(K, 3).index_add(0, px.box, w[:, None] * f)
-    v = total / field.new_zeros(K).index_add(0, px.box, w).clamp_min(RIGID_EPS)[:, None]  # [K,3]
-    key = px.count[px.box] * max(K, 1) + px.box  # larger box first, then the later box: one owner per pixel
-    owner = torch.full((B * H * W,), -1, dtype=torch.long, device=field.device).scatter_reduce(0, px.pixel, key, "amax")
-    own = key == owner[px.pixel]
+    w_own = w * own  # a box's mean runs over the pixels it owns (an occluded part belongs to the occluder)
+    total = field.new_zeros(K, 3).index_add(0, px.box, w_own[:, None] * f)
+    v = total / field.new_zeros(K).index_add(0, px.box, w_own).clamp_min(RIGID_EPS)[:, None]  # [K,3]
     out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), w[own, None] * v[px.box[own]])
     return out.view(B, H, W, 3).permute(0, 3, 1, 2) + 0.0 * field  # + 0 x field: a graph even without boxes
 

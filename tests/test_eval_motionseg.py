@@ -111,6 +111,16 @@ def test_moving_object_ious_count_moving_objects_that_have_a_box():
     np.testing.assert_allclose(ms.moving_object_ious(ms.box_union(box, 6, 10), ids, moving, box), [9 / 16])
 
 
+def test_matched_moving_objects_lists_each_moving_object_with_its_box():
+    ids = _two_objects()
+    boxes = np.array([[1, 1, 4, 3], [6, 2, 9, 5], [5, 1, 9, 5]], dtype=np.float32)  # object 2: IoU 1 and 9/16
+    matched = ms.matched_moving_objects(ids, ids == 2, boxes)  # object 1 is parked: not listed
+    assert [k for k, _ in matched] == [2]
+    np.testing.assert_array_equal(matched[0][1], [6, 2, 9, 5])  # the box of largest IoU
+    assert ms.matched_moving_objects(ids, ids > 0, np.zeros((0, 4))) == []
+    assert [k for k, _ in ms.matched_moving_objects(ids, ids > 0, boxes)] == [1, 2]
+
+
 def test_motion_errors_zero_field_true_field_and_hand_values():
     gt = np.zeros((3, 2, 2))
     gt[2] = [[1.0, 2.0], [0.0, 0.0]]  # moving pixels (0, 0) and (0, 1), along z

@@ -431,6 +431,11 @@ def test_rigid_box_field_overlap_gradient_and_no_boxes():
     assert torch.allclose(out[0, 2], torch.full((4, 4), 1.25))  # the larger box owns the shared pixels
     out[0, 2, 3, 3].backward()
     assert torch.allclose(field.grad[0, 2], torch.full((4, 4), 1 / 16)) and field.grad[0, :2].abs().max() == 0
+    side = torch.zeros(1, 3, 2, 6)
+    side[0, 2, :, :3], side[0, 2, :, 3], side[0, 2, :, 4:] = 1.0, 10.0, 2.0
+    out = rigid_box_field(side, None, [torch.tensor([[0.0, 0.0, 4.0, 2.0], [3.0, 0.0, 6.0, 2.0]])])
+    assert torch.allclose(out[0, 2, :, :4], torch.full((2, 4), 26 / 8))  # the big box owns column 3
+    assert torch.allclose(out[0, 2, :, 4:], torch.full((2, 2), 2.0))  # the small one's mean leaves it out (not 28 / 6)
     empty = rigid_box_field(field, None, [torch.zeros(0, 4)])
     assert (empty == 0).all() and empty.requires_grad
     with pytest.raises(ValueError, match="weight"):

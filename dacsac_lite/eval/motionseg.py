@@ -121,30 +121,33 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area_a + area_b - inter, 1e-12)
 
 
-def moving_object_ious(pred: np.ndarray, instance: np.ndarray, moving: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """IoU_k of every moving object that has a box (module docstring): pred, moving bool [H,W], instance ids [H,W], boxes [N,4].
+def matched_moving_objects(instance: np.ndarray, moving: np.ndarray, boxes: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """(id k, its box [4]) of every moving object that has a box: instance ids, moving bool [H,W], boxes [N,4].
 
     Object k is moving when any of its pixels is in `moving`; its box is the given box of largest IoU with its
     tight box when that IoU is at least `MATCH_IOU` (a detection of it, as detection benchmarks match boxes);
-    an object without one (too small or too hidden to have a box of its own) is not counted.
+    an object without one (too small or too hidden to have a box of its own) is not listed.
     """
-    pred, moving, instance = np.asarray(pred, bool), np.asarray(moving, bool), np.asarray(instance)
-    if not pred.shape == moving.shape == instance.shape:
-        raise ValueError(f"pred {pred.shape}, instance {instance.shape} and moving {moving.shape} differ in shape")
+    moving, instance = np.asarray(moving, bool), np.asarray(instance)
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     ids, tight = instance_boxes(instance)
     keep = np.isin(ids, np.unique(instance[moving & (instance > 0)]))
     ids, tight = ids[keep], tight[keep]
     if len(ids) == 0 or len(boxes) == 0:
-        return np.zeros(0)
+        return []
     overlap = box_iou(tight, boxes)
+    return [(int(k), boxes[row.argmax()]) for k, row in zip(ids, overlap) if row.max() >= MATCH_IOU]
+
+
+def moving_object_ious(pred: np.ndarray, instance: np.ndarray, moving: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """IoU_k of every moving object that has a box (`matched_moving_objects`; pred, moving bool [H,W], instance
+    ids [H,W], boxes [N,4]): the prediction inside the object's box against its mask -> [K]."""
+    pred, moving, instance = np.asarray(pred, bool), np.asarray(moving, bool), np.asarray(instance)
+    if not pred.shape == moving.shape == instance.shape:
+        raise ValueError(f"pred {pred.shape}, instance {instance.shape} and moving {moving.shape} differ in shape")
     H, W = pred.shape
-    ious = []
-    for k, row in zip(ids, overlap):
-        if row.max() >= MATCH_IOU:
-            inside = box_union(boxes[row.argmax()], H, W)
-            ious.append(mask_iou(pred & inside, instance == k))
-    return np.array(ious)
+    return np.array([mask_iou(pred & box_union(box, H, W), instance == k)
+                     for k, box in matched_moving_objects(instance, moving, boxes)])
 
 
 class MotionErrors:
