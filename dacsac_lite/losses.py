@@ -31,7 +31,6 @@ from kornia.metrics import ssim
 
 from dacsac_lite.csac import EPS as CSAC_EPS
 from dacsac_lite.csac import CSACResult, box_pixels, csac_loss, magnitude
-from dacsac_lite.csac_kernels import owned_rows
 from dacsac_lite.geometry import check_intrinsics, pixels_to_grid
 from dacsac_lite.shapes import Dims, check_shape
 from dacsac_lite.valuecheck import check_finite, check_values
@@ -199,7 +198,6 @@ def photometric_loss(
     threshold: float | None = INCONSISTENCY_THRESHOLD,
     gammas: tuple[float, float] = PAPER_GAMMAS,
     window: int = SSIM_WINDOW,
-    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_p (supplement Eq. of L_p): mean of `photometric_error` over the valid, geometrically consistent pixels.
 
@@ -207,8 +205,8 @@ def photometric_loss(
     inconsistency [B,1,H,W] (`geometric_inconsistency`, optional). With a `threshold` the pixels with
     D_diff >= threshold are masked out (Insta-DM's geometric inconsistency map); with `threshold=None` every
     pixel is weighted by `1 - D_diff` instead (SC-SfMLearner's weight mask). The map is detached: it
-    decides which pixels count, it is not itself minimised (L_g does that). `weight` [B,1,H,W] (optional, e.g.
-    `box_balance`) multiplies each pixel's error. -> scalar.
+    decides which pixels count, it is not itself minimised (L_g does that).
+    -> scalar.
 
     >>> target, warped = torch.zeros(1, 3, 2, 2), torch.zeros(1, 3, 2, 2)
     >>> warped[..., 0, :] = 0.4  # the top row is 0.4 off
@@ -229,7 +227,7 @@ def photometric_loss(
             error = error * (1.0 - inconsistency.detach())
         else:
             mask = mask & inconsistency_mask(inconsistency.detach(), threshold)
-    return masked_mean(error if weight is None else error * weight, mask)
+    return masked_mean(error, mask)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -238,35 +236,14 @@ def photometric_loss(
 
 
 def geometric_loss(
-    computed_depth: torch.Tensor, projected_depth: torch.Tensor, mask: torch.Tensor | None = None,
-    weight: torch.Tensor | None = None,
+    computed_depth: torch.Tensor, projected_depth: torch.Tensor, mask: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """L_g (SC-SfMLearner's geometry consistency loss): mean of D_diff (times `weight` [B,1,H,W], optional)
-    over the valid pixels -> scalar.
+    """L_g (SC-SfMLearner's geometry consistency loss): mean of D_diff over the valid pixels -> scalar.
 
     >>> geometric_loss(torch.tensor([[[[3.0, 2.0]]]]), torch.tensor([[[[1.0, 2.0]]]]))  # D_diff 0.5 and 0
     tensor(0.2500)
     """
-    inconsistency = geometric_inconsistency(computed_depth, projected_depth)
-    return masked_mean(inconsistency if weight is None else inconsistency * weight, mask)
-
-
-def box_balance(boxes: list[torch.Tensor], height: int, width: int, device: torch.device | str = "cpu") -> torch.Tensor:
-    """Pixel weights [B,1,H,W] that give every box one share of a per-pixel loss (a departure, `loss.box_balance`).
-
-    A pixel owned by box k (`csac_kernels.owned_rows`: the largest box over it) weighs `n_mean / n_k`, n_k the
-    pixels box k owns and n_mean their mean over the boxes, so the box pixels keep their total weight and a
-    far car of 40 pixels pulls the shared networks as hard as a near one of 400; other pixels weigh 1.
-    `boxes`: B tensors [N,4] (DESIGN §2).
-    """
-    B = len(boxes)
-    px = box_pixels(boxes, height, width, device)
-    own = owned_rows(px, B * height * width)
-    owned = torch.zeros(len(px.count), device=px.pixel.device).index_add(0, px.box[own], torch.ones(int(own.sum()), device=px.pixel.device))
-    weight = torch.ones(B * height * width, device=px.pixel.device)
-    if own.any():
-        weight[px.pixel[own]] = owned[owned > 0].mean() / owned[px.box[own]]
-    return weight.view(B, 1, height, width)
+    return masked_mean(geometric_inconsistency(computed_depth, projected_depth), mask)
 
 
 def smoothness_loss(disparity: torch.Tensor, image: torch.Tensor) -> torch.Tensor:

@@ -23,7 +23,6 @@ from dacsac_lite.losses import (
     TAU,
     auto_mask,
     blur,
-    box_balance,
     geometric_loss,
     height_prior_loss,
     motion_consistency_loss,
@@ -72,9 +71,7 @@ class LossOptions:
       the reference): a pixel whose motion the image does not show (the road under a car, a parked car) is
       not pushed up to its box's refined motion;
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
-      steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms);
-    - `box_balance`: L_p and L_g weigh each pixel of frame 2's boxes by `losses.box_balance`, so every box
-      has one share of them (a far car of a few dozen pixels pulls the networks as hard as a near one).
+      steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
 
     gammas: list[float] = field(default_factory=lambda: list(PAPER_GAMMAS))
@@ -94,7 +91,6 @@ class LossOptions:
     ms_norm: str = "l2"
     mr_gate: str = "none"
     ramp_steps: dict[str, int] = field(default_factory=dict)
-    box_balance: bool = False
 
     def __post_init__(self) -> None:
         check_loss_options(self)
@@ -158,7 +154,7 @@ def _check_weights(weights: Mapping[str, float]) -> dict[str, float]:
 def _frame_boxes(batch: Mapping, frames: list[int]) -> list[torch.Tensor]:
     """batch['boxes'] (B lists of S tensors [N,4]) for the given frames, frame-major -> list of len(frames)*B."""
     if "boxes" not in batch:
-        raise KeyError("the batch has no 'boxes' (needed by L_h, L_mr and loss.box_balance)")
+        raise KeyError("the batch has no 'boxes' (needed by L_h and L_mr)")
     boxes = batch["boxes"]
     return [boxes[b][s] for s in frames for b in range(len(boxes))]
 
@@ -206,14 +202,12 @@ def objective(
     valid = f.valid & f.ego_valid if options.mask_disoccluded else f.valid
     residual = f.residual
     gammas = tuple(options.gammas)
-    H, W = I2.shape[-2:]
-    balance = box_balance(_frame_boxes(batch, targets), H, W, I2.device) if options.box_balance else None
 
     def photometric() -> torch.Tensor:
         mask = valid
         if options.auto_mask:
             mask = mask & auto_mask(I2, _frames(outputs.images, sources), f.warped_image, gammas, options.ssim_window)
-        args = (mask, f.inconsistency, options.inconsistency_threshold, gammas, options.ssim_window, balance)
+        args = (mask, f.inconsistency, options.inconsistency_threshold, gammas, options.ssim_window)
         terms = [photometric_loss(I2, f.warped_image, *args)]
         for sigma in options.photometric_blur:
             blurred = blur(outputs.images.flatten(0, 1), sigma).view_as(outputs.images)
@@ -243,7 +237,7 @@ def objective(
 
     terms_fn = {
         "p": photometric,
-        "g": lambda: geometric_loss(f.computed_depth, f.projected_depth, valid, balance),
+        "g": lambda: geometric_loss(f.computed_depth, f.projected_depth, valid),
         "s": lambda: smoothness_loss(1.0 / outputs.depths.flatten(0, 1), outputs.images.flatten(0, 1)),
         "h": height,
         "mr": regularization,

@@ -11,7 +11,6 @@ from dacsac_lite.losses import (
     SC_SFM_GAMMAS,
     auto_mask,
     blur,
-    box_balance,
     geometric_inconsistency,
     geometric_loss,
     height_prior_loss,
@@ -407,24 +406,3 @@ def test_normalize_motion_divides_by_the_rms_of_the_total_translation():
     total[0, 2] = 2.0  # every pixel moves 2 along z: RMS norm sqrt(3 * mean t^2) = sqrt(3 * 4 / 3) = 2
     assert torch.allclose(normalize_motion(residual, total), residual / 2.0, atol=1e-6)
     assert normalize_motion(residual, total.requires_grad_()).grad_fn is None  # the normaliser is detached
-
-
-def test_box_balance_gives_each_box_one_share_by_hand():
-    """loss.box_balance: box A owns 4 pixels, box B 16 (and the 4 of box C inside it): mean 10 -> 2.5 and 0.625."""
-    boxes = [torch.tensor([[0.0, 0.0, 2.0, 2.0], [2.0, 0.0, 6.0, 4.0], [3.0, 1.0, 5.0, 3.0]])]
-    weight = box_balance(boxes, 4, 6)
-    want = torch.ones(1, 1, 4, 6)
-    want[..., 0:2, 0:2] = 2.5
-    want[..., :, 2:6] = 0.625  # C lies inside B: B owns its pixels, C owns none and is not counted in the mean
-    assert torch.equal(weight, want)
-    assert float(weight[..., :, 2:].sum() + weight[..., 0:2, 0:2].sum()) == pytest.approx(20.0)  # total kept
-    assert torch.equal(box_balance([torch.zeros(0, 4)], 4, 6), torch.ones(1, 1, 4, 6))
-
-
-def test_photometric_and_geometric_loss_take_a_pixel_weight():
-    target, warped = torch.zeros(1, 3, 1, 2), torch.zeros(1, 3, 1, 2)
-    warped[..., 0, 0] = 0.4  # L1 0.4 on the left pixel, 0 on the right
-    weight = torch.tensor([[[[2.0, 0.5]]]])
-    assert float(photometric_loss(target, warped, gammas=(1.0, 0.0), weight=weight)) == pytest.approx(0.4)  # (0.8 + 0) / 2
-    computed, projected = torch.tensor([[[[3.0, 2.0]]]]), torch.tensor([[[[1.0, 1.0]]]])  # D_diff 0.5 and 1/3
-    assert float(geometric_loss(computed, projected, weight=weight)) == pytest.approx((1.0 + 1 / 6) / 2)

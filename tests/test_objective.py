@@ -53,34 +53,6 @@ def test_l1_only_photometric_and_ssim_window(street):
     assert not torch.allclose(w3["p"], w7["p"])
 
 
-def test_box_balance_weighs_l_p_and_l_g_by_the_target_boxes(street):
-    """loss.box_balance: L1-only L_p and L_g written out with the target's box weights (`losses.box_balance`)."""
-    batch, out = street
-    pair = out.pair(1, 0)
-    mask = pair.valid & pair.ego_valid
-    H, W = pair.valid.shape[-2:]
-    boxes = batch["boxes"][0][0]
-    weight = torch.ones(1, 1, H, W)
-    owned = {}
-    for k in sorted(range(len(boxes)), key=lambda k: float((boxes[k, 2] - boxes[k, 0]) * (boxes[k, 3] - boxes[k, 1]))):
-        x1, y1, x2, y2 = [int(math.ceil(float(c))) for c in boxes[k]]
-        owned[k] = (max(y1, 0), min(y2, H), max(x1, 0), min(x2, W))  # larger boxes later: they take the overlaps
-    taken = torch.full((H, W), -1)
-    for k, (v0, v1, u0, u1) in owned.items():
-        taken[v0:v1, u0:u1] = k
-    counts = {k: int((taken == k).sum()) for k in owned if (taken == k).any()}
-    mean = sum(counts.values()) / len(counts)
-    for k, n in counts.items():
-        weight[0, 0][taken == k] = mean / n
-    l1 = (batch["images"][:, 0] - pair.warped_image).abs().mean(1, keepdim=True) * (1.0 - pair.inconsistency)
-    options = LossOptions(gammas=[1.0, 0.0], box_balance=True)
-    _, terms = objective(out, batch, {"p": 1.0, "g": 1.0}, options)
-    assert torch.allclose(terms["p"], (l1 * weight)[mask].sum() / mask.sum(), atol=1e-6)
-    assert torch.allclose(terms["g"], (pair.inconsistency * weight)[mask].sum() / mask.sum(), atol=1e-6)
-    _, plain = objective(out, batch, {"g": 1.0})
-    assert not torch.allclose(plain["g"], terms["g"])
-
-
 def test_the_auto_mask_uses_the_ssim_window_of_l_p(street):
     batch, out = street
     pair = out.pair(1, 0)
