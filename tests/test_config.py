@@ -102,7 +102,6 @@ def test_every_loss_and_model_option_is_reachable_and_fingerprinted():
         "loss.csac_relative_floor=0.1", "loss.csac_hypotheses=null", "loss.auto_mask=true", "loss.tau=0.5",
         "model.splat_upscale=1", "model.height_prior=1.6", "train.oracle=[depth, pose]", "model.rigid_boxes=true",
     ])
-    assert load_config(None, ["model.depth_input=log"]).model.depth_input == "log"
     assert changed.loss.gammas == [1.0, 0.0] and changed.loss.photometric_blur == [2.0, 4.0]
     assert changed.loss.csac_hypotheses is None and changed.model.splat_upscale == 1
     assert changed.train.oracle == ["depth", "pose"]

@@ -67,28 +67,6 @@ def test_depth_normalisation_by_hand():
     torch.testing.assert_close(x[0, 0, 0, 0], torch.tensor(-0.485 / 0.229))
 
 
-def test_log_depth_input_by_hand():
-    """model.depth_input=log: log depth minus its mean over the valid pixels of both maps; holes 0; same d_mean."""
-    I = torch.zeros(1, 3, 40, 40)
-    D_a = torch.full((1, 1, 40, 40), 2.0)
-    D_b = torch.full((1, 1, 40, 40), 4.0)
-    D_b[..., :20, :] = 0.0
-    x, d_mean = normalize_motion_input(I, D_a, I, D_b, "log")
-    ln2 = torch.log(torch.tensor(2.0))  # mean log depth (1600 ln 2 + 800 ln 4) / 2400 = 4/3 ln 2
-    torch.testing.assert_close(x[:, 3], torch.full((1, 40, 40), -ln2 / 3))
-    torch.testing.assert_close(x[0, 7, 30], torch.full((40,), 2 * ln2 / 3))
-    assert (x[0, 7, :20] == 0).all()
-    torch.testing.assert_close(d_mean, normalize_motion_input(I, D_a, I, D_b)[1])
-    far = normalize_motion_input(I, 10 * D_a, I, 10 * D_b, "log")[0]  # the same fractions at 10x the depth
-    torch.testing.assert_close(far, x)
-    with pytest.raises(ValueError, match="depth_input"):
-        normalize_motion_input(I, D_a, I, D_b, "inverse")
-    with pytest.raises(ValueError, match="depth_input"):
-        MotionNet("lite", depth_input="metres")
-    net = MotionNet("lite", depth_input="log")
-    assert net.residual(*_inputs()).shape[1] == 3 and torch.isfinite(net.ego_vector(*_inputs())).all()
-
-
 def test_zero_depth_holes_give_finite_outputs_and_gradients():
     torch.manual_seed(0)
     net = MotionNet("lite")

@@ -69,37 +69,24 @@ def safe_inverse_depth(depth: torch.Tensor) -> torch.Tensor:
     return torch.where(valid, 1.0 / torch.where(valid, depth, torch.ones_like(depth)), torch.zeros_like(depth))
 
 
-DEPTH_INPUTS = ("disparity", "log")
-
-
 def normalize_motion_input(
-    I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor, depth_input: str = "disparity"
+    I_a: torch.Tensor, D_a: torch.Tensor, I_b: torch.Tensor, D_b: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Stack the 8 input channels and return the pair's depth scale.
 
     Images [B,3,H,W] in [0,1] are ImageNet-normalised; depths [B,1,H,W] become inverse depth divided by
-    the mean inverse depth over the valid pixels of both maps ("disparity"), or (`depth_input` "log", a
-    departure, `model.depth_input`) log depth minus the mean log depth of those pixels, so a change of depth by
-    a given fraction reads the same near and far; unknown depth (0) is 0 either way. Returns (x [B,8,H,W],
-    d_mean [B]), d_mean = 1 / (the mean inverse depth), the depth scale that translations are expressed in.
+    the mean inverse depth over the valid pixels of both maps. Returns (x [B,8,H,W], d_mean [B]),
+    d_mean = 1 / (that mean), the depth scale that translations are expressed in.
     """
-    if depth_input not in DEPTH_INPUTS:
-        raise ValueError(f"depth_input must be one of {DEPTH_INPUTS}, got {depth_input!r}")
     dims = check_input("I_a", I_a, 3)
     check_input("I_b", I_b, 3, dims)
     check_depth_input("D_a", D_a, dims)
     check_depth_input("D_b", D_b, dims)
-    depth = torch.cat([D_a, D_b], dim=1)  # [B,2,H,W]
-    valid = depth > 0
-    disp = safe_inverse_depth(depth)
-    count = valid.flatten(1).sum(1).clamp(min=1)
+    disp = safe_inverse_depth(torch.cat([D_a, D_b], dim=1))  # [B,2,H,W]
+    count = (torch.cat([D_a, D_b], dim=1) > 0).flatten(1).sum(1).clamp(min=1)
     mean_disp = (disp.flatten(1).sum(1) / count).clamp(min=1e-6)  # [B]
-    if depth_input == "log":
-        log = torch.where(valid, torch.where(valid, depth, torch.ones_like(depth)).log(), torch.zeros_like(depth))
-        channels = torch.where(valid, log - (log.flatten(1).sum(1) / count).view(-1, 1, 1, 1), log)
-    else:
-        channels = disp / mean_disp.view(-1, 1, 1, 1)
-    x = torch.cat([normalize_image(I_a), channels[:, :1], normalize_image(I_b), channels[:, 1:]], dim=1)
+    disp = disp / mean_disp.view(-1, 1, 1, 1)
+    x = torch.cat([normalize_image(I_a), disp[:, :1], normalize_image(I_b), disp[:, 1:]], dim=1)
     return x, 1.0 / mean_disp
 
 
@@ -186,8 +173,7 @@ class MotionNet(nn.Module):
     towers (Gordon et al.: `max(4, feature channels)`; wider lets the fine blocks draw sharp object edges).
     `motion_mask` (a departure, `model.motion_mask`; off: the paper's O_psi): the decoder refines a fourth
     channel, a mask logit m, and the field is `field * sigmoid(m)` (Dynamo-Depth's motion mask): where the
-    object ends is then one sigmoid's edge instead of a 3-vector falling to zero. `depth_input`: how the two
-    depth maps enter the encoder (`normalize_motion_input`; "disparity", or "log", a departure).
+    object ends is then one sigmoid's edge instead of a 3-vector falling to zero.
     `ego_vector` and `residual` with `with_attention=True` also return the DAM maps of their call (no state is
     kept between calls).
     """
@@ -201,12 +187,8 @@ class MotionNet(nn.Module):
         residual_scale: float = OUTPUT_SCALE,
         refine_channels: int = REFINE_MIN_CHANNELS,
         motion_mask: bool = False,
-        depth_input: str = "disparity",
     ) -> None:
         super().__init__()
-        if depth_input not in DEPTH_INPUTS:
-            raise ValueError(f"depth_input must be one of {DEPTH_INPUTS}, got {depth_input!r}")
-        self.depth_input = depth_input
         if not residual_scale > 0:
             raise ValueError(f"residual_scale must be positive, got {residual_scale}")
         if isinstance(refine_channels, bool) or not isinstance(refine_channels, int) or refine_channels < 1:
@@ -254,7 +236,7 @@ class MotionNet(nn.Module):
 
         `with_attention`: (vector, the "ego" DAM maps of the call).
         """
-        x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b, self.depth_input)
+        x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
         features, maps = self.encode(x, "ego")
         raw = self.ego_decoder(features[-1]) * OUTPUT_SCALE
         vector = torch.cat([raw[:, :3] * d_mean.view(-1, 1), raw[:, 3:]], dim=1)
@@ -284,7 +266,7 @@ class MotionNet(nn.Module):
         `residual` is `field * mask` (or `field` without `motion_mask`); `DacsacModel` with `rigid_boxes`
         uses the two parts apart.
         """
-        x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b, self.depth_input)
+        x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
         features, maps = self.encode(x, "res")
         raw = self.residual_decoder(features)
         field = raw[:, :3] * (self.residual_scale * d_mean.view(-1, 1, 1, 1))

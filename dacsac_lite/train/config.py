@@ -56,7 +56,6 @@ class ModelConfig:
     residual_scale: float = 0.01  # residual field = raw output x this x the pair's depth scale (`nets.motion`)
     refine_channels: int = 4  # least width of the residual decoder's refinement towers (Gordon et al.: 4)
     motion_mask: bool = False  # residual = field x sigmoid(mask logit), a fourth decoder channel (a departure)
-    depth_input: str = "disparity"  # MotionNet's depth channels: "disparity" or "log" (`normalize_motion_input`; a departure)
     height_prior: float = DEFAULT_HEIGHT_PRIOR  # initial object height of L_h (depth units)
     learn_height_prior: bool = True  # the height prior is a parameter trained with DepthNet
     splat_upscale: int = DEFAULT_SPLAT_UPSCALE  # sub-pixel samples per side of the stage-1 forward warp
@@ -316,7 +315,7 @@ def flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 LEGACY_DEFAULTS: dict[str, Any] = {
     "model.residual_scale": 0.01, "model.refine_channels": 4, "model.motion_mask": False, "model.height_prior": 1.5,
     "model.learn_height_prior": True, "model.splat_upscale": 2, "model.inconsistency_threshold": 0.1, "model.residual_in_boxes": False,
-    "model.rigid_boxes": False, "model.depth_input": "disparity", "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
+    "model.rigid_boxes": False, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
     "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.ramp_steps": {}, "train.oracle": [],
