@@ -220,19 +220,14 @@ def inverse_consistent_poses(vectors: Mapping[Pair, torch.Tensor]) -> dict[Pair,
 RIGID_EPS = 1e-8  # least mask weight of a box in `rigid_box_field`'s mean (a box whose mask is ~0 everywhere)
 
 
-def rigid_box_field(
-    field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor], unmasked_gradient: bool = False
-) -> torch.Tensor:
+def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor]) -> torch.Tensor:
     """One translation per detection box (Insta-DM's rigid object motion): field [B,3,H,W] -> [B,3,H,W].
 
     `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): each box pixel belongs to one box, the
     largest box over it (the nearer object occludes the farther, smaller one); box k's translation is the
     weighted mean `v_k = sum_p w_p f_p / sum_p w_p` of the field over the pixels it owns, and each of them moves
     by `w_p v_k`; pixels outside every box do not move. `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC (a box outside
-    the image moves nothing). `unmasked_gradient` (`model.rigid_unmasked_gradient`, a departure): the same
-    motion, but `v_k` learns from every pixel it owns as if its weight were 1 there (the gradient of `w_p v_k`
-    with respect to `v_k` is 1, not `w_p`), so a car the mask has switched off still teaches its box's vector.
-    NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
+    the image moves nothing). NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
 
     >>> field = torch.zeros(1, 3, 2, 4)
     >>> field[0, 2, :, 1] = 1.0  # a box over columns 0-1: its mean motion along z is 0.5
@@ -252,11 +247,7 @@ def rigid_box_field(
     w_own = w * own  # a box's mean runs over the pixels it owns (an occluded part belongs to the occluder)
     total = field.new_zeros(K, 3).index_add(0, px.box, w_own[:, None] * f)
     v = total / field.new_zeros(K).index_add(0, px.box, w_own).clamp_min(RIGID_EPS)[:, None]  # [K,3]
-    v_own, w_out = v[px.box[own]], w[own, None]  # [P_own,3], [P_own,1]
-    moved = w_out * v_own
-    if unmasked_gradient:
-        moved = moved + (v_own - v_own.detach()) * (1.0 - w_out).detach()  # d moved / d v = 1, the same value
-    out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), moved)
+    out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), w[own, None] * v[px.box[own]])
     return out.view(B, H, W, 3).permute(0, 3, 1, 2) + 0.0 * field  # + 0 x field: a graph even without boxes
 
 
@@ -295,8 +286,7 @@ class DacsacModel(nn.Module):
     paper's dense field; a departure when True): the predicted residual field is zero outside the target's
     detection boxes (`batch["boxes"]`, the prior CSAC already takes), so no motion is spent on static pixels.
     `rigid_boxes` (default False; a departure when True): one translation per box, `rigid_box_field` of the
-    network's field and motion mask (Insta-DM's per-object rigid motion; zero outside the boxes too);
-    `rigid_unmasked_gradient` its `unmasked_gradient`.
+    network's field and motion mask (Insta-DM's per-object rigid motion; zero outside the boxes too).
     """
 
     def __init__(
@@ -311,7 +301,6 @@ class DacsacModel(nn.Module):
         inverse_consistent_ego: bool = True,
         residual_in_boxes: bool = False,
         rigid_boxes: bool = False,
-        rigid_unmasked_gradient: bool = False,
     ) -> None:
         super().__init__()
         if not height_prior > 0:
@@ -328,7 +317,6 @@ class DacsacModel(nn.Module):
         self.inverse_consistent_ego = inverse_consistent_ego
         self.residual_in_boxes = residual_in_boxes
         self.rigid_boxes = rigid_boxes
-        self.rigid_unmasked_gradient = rigid_unmasked_gradient
 
     def forward(
         self,
@@ -476,7 +464,7 @@ class DacsacModel(nn.Module):
             return I2.new_zeros(I2.shape[0], 3, H, W), {}
         if self.rigid_boxes:
             field, mask, maps = self.motion_net.residual_parts(ego_image, ego_depth, I2, D2)
-            return rigid_box_field(field, mask, boxes, self.rigid_unmasked_gradient), maps
+            return rigid_box_field(field, mask, boxes), maps
         residual, maps = self.motion_net.residual(ego_image, ego_depth, I2, D2, with_attention=True)
         if self.residual_in_boxes:
             residual = residual * boxes_to_mask(boxes, H, W)

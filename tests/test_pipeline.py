@@ -421,22 +421,6 @@ def test_rigid_box_field_by_hand():
     assert torch.allclose(out[0, 2, :, 3:6], torch.full((3, 3), 0.25)) and out[0, 1].abs().max() == 0
 
 
-def test_rigid_box_field_unmasked_gradient_by_hand():
-    """model.rigid_unmasked_gradient: the same motion; the box's vector learns as if the mask were 1 on its pixels."""
-    field = torch.zeros(1, 3, 1, 2, requires_grad=True)
-    with torch.no_grad():
-        field[0, 2, 0] = torch.tensor([2.0, 4.0])
-    weight = torch.tensor([0.5, 0.0]).view(1, 1, 1, 2)  # the mask is off on the second pixel: v = 2
-    box = [torch.tensor([[0.0, 0.0, 2.0, 1.0]])]
-    grads = []
-    for unmasked in (False, True):
-        out = rigid_box_field(field, weight, box, unmasked_gradient=unmasked)
-        assert torch.allclose(out[0, 2, 0], torch.tensor([1.0, 0.0]))  # w_p v on both
-        (grad,) = torch.autograd.grad(out[0, 2].sum(), field)
-        grads.append(float(grad[0, 2, 0, 0]))  # d v / d f_0 = w_0 / sum w = 1
-    assert grads == [pytest.approx(0.5), pytest.approx(2.0)]  # d sum(out) / d v: sum of w (0.5) or the pixel count (2)
-
-
 def test_rigid_box_field_overlap_gradient_and_no_boxes():
     field = torch.zeros(1, 3, 4, 4, requires_grad=True)
     with torch.no_grad():
