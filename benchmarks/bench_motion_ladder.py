@@ -282,6 +282,56 @@ IoU to 0.26-0.36 in 200-400 steps. Rung 1's IoU: at most 0.45 with a dense field
 within 600 steps with `model.rigid_boxes` and its mask (one vector per box; the mask still fills most of the box);
 the must-show asks 0.6 in 600 steps (CSAC on the true field 0.80, box alone 0.62): not reached.
 
+Which cars the rigid field loses (`--diagnose` by size and direction; 53 moving cars with a box, CSAC on the true
+field beside; the rigid rows of this block use the owned-pixel mean of `rigid_box_field`, except the first):
+
+    rung 1, 600 steps of R phase 2 + rigid_boxes + motion_mask   EPE cos IoU      approaching (29 cars)   receding (24)
+                                                                                  IoU   median cosine      IoU   cosine
+    mean over every box pixel (n1_p2_600_rigid_mask, a rerun)      0.42 0.78 0.50     0.25  -0.98              0.78  1.00
+    mean over the pixels the box owns (n1_p2_600_rigid_own)        0.49 0.81 0.41     0.14  -0.98              0.74  1.00
+      (kept: an occluded part belongs to the occluder; its IoU lies in the old mean's seed range, 0.36-0.50)
+      + lambda_g 100 (n1_p2_600_rigid_g100)                        0.56 0.80 0.41     0.17  -0.99              0.70  1.00
+      + loss.box_balance (tried, reverted; n1_p2_600_rigid_balance) 0.64 0.86 0.35    0.05  -0.79              0.72  1.00
+      + model.depth_input log (tried, reverted; ..._logdepth)      0.48 0.78 0.42     0.11  -0.98              0.80  1.00
+      + lambda_p 0 (L_g alone; n1_p2_600_rigid_nolp)               0.55 0.80 0.44     0.24  -0.99              0.68  1.00
+      + model.rigid_unmasked_gradient (tried, reverted; ..._unmasked) 0.52 0.76 0.45    0.23  -0.95              0.72  1.00
+      + data.snippet_length 5 (sources 1 and 2 frames away; its own
+        validation snippets, box alone 0.61; n1_p2_600_rigid_s5)    0.44 0.78 0.47     0.20  -0.98              0.79  1.00
+      continued 600 steps (1200 in all; n1_p2_600_rigid_own_cont)  0.40 0.81 0.48     0.20  -0.98              0.83  1.00
+    rung 0, supervised, 300 steps (n0_sup_rigid_mask_300)          0.43 0.93 0.51     0.40   0.99              0.64  1.00
+    the dense R field, 600 steps (n1_p2_600_dense, a rerun)        0.43 0.84 0.17     0.11  -0.09              0.25  1.00
+      (by size its 50-150 px cars point the right way, median cosine 0.88, where the rigid field's point back, -0.97)
+    CSAC on the true field                                          --                0.69                     0.93
+
+By size the same split shows (n1_p2_600_rigid_mask): cars under 50 pixels 0.12 (truth 0.42), 50-150 px 0.37
+(0.80), 150-400 px 0.67 (0.91), over 400 px 0.67 (0.93): the big cars beat their box (0.65) and most of the loss
+is the small ones, which are mostly the approaching ones (median 83 px against 184 px; in the training streets 252
+of the 452 moving cars with a box approach, 61 % of those cars' pixels). Car by car (the 1200-step weights): the
+approaching cars nearer than about 15 m (over 200 px) point the right way (-0.24 to -0.96 m along the optical
+axis, truth -0.67 to -1.17 m); every one farther (17-34 m, 30-111 px) gets +0.11 to +0.36 m, the sign of the
+receding cars, where L_g is above zero's (e.g. 0.050 against 0.046) and the truth's far below (0.004-0.021). The
+objective is not what fails: on the validation pairs (t+1, t) the learned field costs 0.3406 (lambda_p L_p +
+lambda_g L_g + L_ms + lambda_mp L_mp), the same field with the truth on the approaching cars 0.3313, and with the
+field of their boxes negated 0.4319; at a field of -0.15 times the truth on every moving car (the learned state)
+the gradient of the objective points the approaching cars' t_z the right way for all of them (83 % with the vector
+on the whole box), but its length per box is a quarter of a receding car's (1.1e-2 against 4.1e-2; the same per
+pixel) and its cosine with the truth 0.22 (0.45 for the receding ones). The supervised fit turns them the right
+way within 300 steps. The motion mask follows the vector (the 1200-step weights): on the approaching cars under
+150 px it is 0.25 (0.42 on the rest of their boxes) and the network's field under it points back (median cosine
+-0.92); on the receding cars 0.93. A pixel whose mask is off no longer moves its box's vector (the gradient of
+`w_p v_k` in `v_k` is `w_p`), which could lock a wrong start in; but letting every owned pixel teach the vector as
+if its mask were 1 (`model.rigid_unmasked_gradient`, tried and reverted) lifts that mask to 0.50 and leaves the
+vectors pointing back (median cosine -0.95; 600 steps 0.52 0.76 0.45). The dense field, whose pixels each learn
+from their own gradient, points the 50-150 px cars the right way; one vector per box pools the whole box's
+gradient, road and background included. So descent does not get there: the far cars' few pixels carry a weak,
+noisy gradient, the network settles on "a car moves away with the camera" for every small box, and neither a
+larger lambda_g, nor L_g alone, nor weighting every box equally (`loss.box_balance`), nor log-depth inputs (a far
+car's 5 % depth change then reads as a near one's), nor sources two frames away (twice the motion), nor 600 more
+steps change it. Not kept either (never committed): `model.hard_mask`, the mask rounded to 0/1 in the forward pass
+with the soft product's gradient (a straight-through estimator), so that all of a car's pixels carry one vector:
+0.61 0.54 0.43 against 0.42 0.78 0.50 (the 150-400 px cars 0.52 against 0.67); with the straight-through gradient
+on the mask alone, the field died at zero within 50 steps.
+
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
     rung 2 (true pose), R: phase 1 leaves the depth at the constant solution (AbsRel 0.584, a constant's
