@@ -543,6 +543,11 @@ def spread(root: Path, out: Path, overrides: list[str]) -> dict[str, dict[str, f
     return table
 
 
+def car_means(residual: torch.Tensor, truth: torch.Tensor, car: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mean predicted and the mean true vector [3] over a car's pixels: fields [3,H,W], car bool [H,W]."""
+    return residual[:, car].mean(1), truth[:, car].mean(1)
+
+
 def inliers_not_car(inliers: torch.Tensor, car: torch.Tensor, margin: float = 0.1) -> float:
     """Share of the inliers [H,W] inside the car's [H,W] tight box (grown by `margin` a side) that are not the car."""
     ys, xs = car.nonzero(as_tuple=True)
@@ -592,13 +597,13 @@ def diagnose(cfg, checkpoint: Path) -> dict:
                     sizes.append(int(car.sum()))
                     for key, seg in segs.items():
                         per_car[key].append(mask_iou(seg[b, 0].cpu().numpy() & inside, car))
-                    p, g = residual[b][:, torch.from_numpy(car)].mean(1), truth[b][:, torch.from_numpy(car)].mean(1)
+                    p, g = car_means(residual[b], truth[b], torch.from_numpy(car))
                     per_car["cosine"].append(float(torch.nn.functional.cosine_similarity(p, g, dim=0)))
                     true_z.append(float(g[2]))
             for b in range(len(boxes)):
                 for k in torch.unique(instance[b][moving[b]]).tolist():
                     car = instance[b] == k
-                    p, g = residual[b][:, car].mean(1), truth[b][:, car].mean(1)
+                    p, g = car_means(residual[b], truth[b], car)
                     cars["cosine"].append(float(torch.nn.functional.cosine_similarity(p, g, dim=0)))
                     cars["magnitude_ratio"].append(float(p.norm() / g.norm().clamp_min(1e-6)))
                     cars["inlier_share"].append(float((result.inlier_map[b, 0][car] > 0.5).float().mean()))
