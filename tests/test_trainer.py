@@ -112,19 +112,6 @@ def test_gradient_clipping_limits_the_update(data_root, tmp_path):
     assert free > 5e-3 and clipped < 1e-4
 
 
-def test_lr_decay_falls_by_a_half_cosine_over_the_phase(data_root, tmp_path):
-    assert trainer_module.cosine_lr(1.0, 0.1, 0, 5) == 1.0
-    assert trainer_module.cosine_lr(1.0, 0.1, 2, 5) == pytest.approx(0.55)  # half-way: (1 + 0.1) / 2
-    assert trainer_module.cosine_lr(1.0, 0.1, 4, 5) == pytest.approx(0.1)
-    assert trainer_module.cosine_lr(2.0, 1.0, 3, 5) == 2.0  # 1: constant (the paper's)
-    Trainer(tiny(data_root, tmp_path / "decay", "train.phases=[1]", "train.epochs=[3, 0, 0]", "train.lr=1e-3",
-                 "train.lr_decay=0.5")).fit()
-    lrs = [r["lr"] for r in read_log(tmp_path / "decay" / "log.jsonl") if r["kind"] == "train"]
-    assert lrs == pytest.approx([1e-3, 7.5e-4, 5e-4])
-    with pytest.raises(ValueError, match="lr_decay"):
-        tiny(data_root, tmp_path / "bad", "train.lr_decay=0")
-
-
 def test_bf16_needs_cuda(data_root, tmp_path):
     if torch.cuda.is_available():
         pytest.skip("CUDA present")

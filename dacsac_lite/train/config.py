@@ -82,7 +82,6 @@ class TrainConfig:
     samples_per_epoch: int = 1000
     batch_size: int = 4  # global batch: split over the processes of a distributed run
     lr: float = 1e-4
-    lr_decay: float = 1.0  # lr falls by a half cosine to lr x this over every phase (1: constant, the paper's)
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
     grad_clip: float = 0.0  # max gradient norm; 0 = no clipping
     seed: int = 0
@@ -159,8 +158,6 @@ def validate(cfg: Config) -> None:
         )
     if t.lr <= 0 or len(t.betas) != 2 or not all(0 <= b < 1 for b in t.betas):
         raise ValueError(f"bad optimiser settings: lr={t.lr}, betas={t.betas}")
-    if not 0 < t.lr_decay <= 1:
-        raise ValueError(f"train.lr_decay must be in (0, 1] (1 = a constant learning rate), got {t.lr_decay}")
     if t.grad_clip < 0:
         raise ValueError(f"train.grad_clip must be >= 0 (0 = off), got {t.grad_clip}")
     if d.height < 16 or d.width < 16 or d.snippet_length < 2:
@@ -323,7 +320,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
     "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.ramp_steps": {}, "loss.box_search": 0.0, "loss.box_search_mode": "l1",
-    "train.oracle": [], "train.lr_decay": 1.0,
+    "train.oracle": [],
 }
 
 

@@ -137,14 +137,6 @@ def load_trained_model(path: str | Path, device: str | torch.device = "cpu") -> 
     return model_from_checkpoint(load_checkpoint(path), device)
 
 
-def cosine_lr(lr: float, decay: float, step: int, total: int) -> float:
-    """`train.lr_decay`: the learning rate at step `step` (0-based) of `total`, a half cosine from lr to lr x decay."""
-    if decay == 1.0 or total <= 1:
-        return lr
-    done = min(step / (total - 1), 1.0)
-    return lr * (decay + (1.0 - decay) * 0.5 * (1.0 + math.cos(math.pi * done)))
-
-
 def phase_of(cfg: Config, index: int) -> Phase:
     """Phase `index` of the table with the config's loss-weight overrides."""
     return get_phase(index).with_weights(cfg.loss.weights.get(f"phase{index}", {}))
@@ -271,8 +263,6 @@ class Trainer:
                         return False
                     step = self.progress["epoch"] * self.sampler.steps_per_epoch + self.progress["step"]
                     weights = ramped_weights(phase.weights, self.cfg.loss.ramp_steps, step)
-                    for group in optimizer.param_groups:
-                        group["lr"] = cosine_lr(t.lr, t.lr_decay, step, total_steps)
                     loss = self.train_step(net, phase.with_weights(weights), params, optimizer, batch)
                     self.progress["step"] += 1
                     self.progress["global_step"] += 1
