@@ -577,7 +577,8 @@ def diagnose(cfg, checkpoint: Path) -> dict:
     cars: dict[str, list[float]] = {"cosine": [], "magnitude_ratio": [], "inlier_share": [], "inliers_not_car": []}
     px_stats: dict[str, list[torch.Tensor]] = {k: [] for k in ("fg_not_car", "fg_alive", "fg_saturated", "bg_alive", "bg_saturated")}
     sizes, true_z = [], []  # per moving car with a box: its pixels, its mean true motion along the optical axis
-    per_car = {"iou": [], "true_iou": [], "cosine": []}  # ... its IoU, that of the truth, the cosine of its mean vectors
+    per_car = {"iou": [], "true_iou": [], "cosine": [], "length": []}  # ... its IoU, the truth's, its mean vectors' cosine
+    # and length ratio (predicted / true)
     with torch.no_grad():
         for batch in trainer.validation_batches():
             batch = to_device(batch, trainer.device)
@@ -599,6 +600,7 @@ def diagnose(cfg, checkpoint: Path) -> dict:
                         per_car[key].append(mask_iou(seg[b, 0].cpu().numpy() & inside, car))
                     p, g = car_means(residual[b], truth[b], torch.from_numpy(car))
                     per_car["cosine"].append(float(torch.nn.functional.cosine_similarity(p, g, dim=0)))
+                    per_car["length"].append(float(p.norm() / g.norm().clamp_min(1e-6)))
                     true_z.append(float(g[2]))
             for b in range(len(boxes)):
                 for k in torch.unique(instance[b][moving[b]]).tolist():
@@ -630,7 +632,8 @@ def diagnose(cfg, checkpoint: Path) -> dict:
     for name, sel in groups.items():
         summary[name] = {"cars": int(sel.sum()), **({"iou": round(float(per_car["iou"][sel].mean()), 3),
                                                     "true_iou": round(float(per_car["true_iou"][sel].mean()), 3),
-                                                    "cosine_median": round(float(np.median(per_car["cosine"][sel])), 3)}
+                                                    "cosine_median": round(float(np.median(per_car["cosine"][sel])), 3),
+                                                    "length_ratio_median": round(float(np.median(per_car["length"][sel])), 3)}
                                                  if sel.any() else {})}
     return summary
 
