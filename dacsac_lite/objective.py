@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 
 import torch
 
-from dacsac_lite.box_search import SEARCH_MODES, box_search_loss
 from dacsac_lite.csac import DEFAULT_NUM_HYPOTHESES
 from dacsac_lite.csac import EPS as CSAC_EPS
 from dacsac_lite.geometry import inverse_warp
@@ -72,11 +71,7 @@ class LossOptions:
       the reference): a pixel whose motion the image does not show (the road under a car, a parked car) is
       not pushed up to its box's refined motion;
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
-      steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms);
-    - `box_search`: the weight of `box_search.box_search_loss` (term "bs", in every phase that runs the residual;
-      needs `model.rigid_boxes`): each box's z pulled to the value of a search over the objective's own L_p
-      and L_g on its pixels, which a far car's weak gradient does not find (0: off, the paper);
-      `box_search_mode` "l1" (to that value) or "sign" (only across zero, to its side).
+      steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
 
     gammas: list[float] = field(default_factory=lambda: list(PAPER_GAMMAS))
@@ -96,8 +91,6 @@ class LossOptions:
     ms_norm: str = "l2"
     mr_gate: str = "none"
     ramp_steps: dict[str, int] = field(default_factory=dict)
-    box_search: float = 0.0
-    box_search_mode: str = "l1"
 
     def __post_init__(self) -> None:
         check_loss_options(self)
@@ -124,9 +117,8 @@ def check_loss_options(o: LossOptions) -> None:
             raise ValueError(f"loss.{name} must be a positive finite number, got {getattr(o, name)!r}")
     if not (_finite(o.csac_relative_floor) and o.csac_relative_floor >= 0):
         raise ValueError(f"loss.csac_relative_floor must be a finite number >= 0, got {o.csac_relative_floor!r}")
-    for name in ("csac_attract", "box_search"):
-        if not (_finite(getattr(o, name)) and getattr(o, name) >= 0):
-            raise ValueError(f"loss.{name} must be a finite number >= 0, got {getattr(o, name)!r}")
+    if not (_finite(o.csac_attract) and o.csac_attract >= 0):
+        raise ValueError(f"loss.csac_attract must be a finite number >= 0, got {o.csac_attract!r}")
     if not (isinstance(o.ssim_window, int) and o.ssim_window >= 3 and o.ssim_window % 2 == 1):
         raise ValueError(f"loss.ssim_window must be an odd int >= 3, got {o.ssim_window!r}")
     if not all(_finite(b) and b > 0 for b in o.photometric_blur):
@@ -135,8 +127,6 @@ def check_loss_options(o: LossOptions) -> None:
         raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")
     if o.mr_gate not in MR_GATES:
         raise ValueError(f"loss.mr_gate must be one of {MR_GATES}, got {o.mr_gate!r}")
-    if o.box_search_mode not in SEARCH_MODES:
-        raise ValueError(f"loss.box_search_mode must be one of {SEARCH_MODES}, got {o.box_search_mode!r}")
     if o.ms_norm not in MS_NORMS:
         raise ValueError(f"loss.ms_norm must be one of {MS_NORMS}, got {o.ms_norm!r}")
     bad = {k: n for k, n in o.ramp_steps.items() if k not in LOSS_KEYS or not isinstance(n, int) or n < 0}
@@ -256,10 +246,6 @@ def objective(
         "mc": consistency,
     }
     terms = {k: weights[k] * terms_fn[k]() for k in LOSS_KEYS if k in weights}
-    if options.box_search > 0 and outputs.residual_enabled:
-        terms["bs"] = options.box_search * box_search_loss(
-            outputs, _frame_boxes(batch, targets), weights.get("p", 0.0), weights.get("g", 0.0), gammas, options.ssim_window,
-            options.box_search_mode)
     return sum(terms.values()), terms
 
 

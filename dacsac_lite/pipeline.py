@@ -135,9 +135,6 @@ class PipelineOutput:
     attention: dict[str, AttentionMaps]  # {"ego": {block: [P*B,1,h,w]}, "res": {...}}, {} for a mode not run
     residual_enabled: bool
     height_prior: torch.Tensor  # scalar, the model's object height prior (L_h)
-    box_vectors: torch.Tensor | None = None
-    # [K,3] with `rigid_boxes`: the translation v_k of every box of the targets (`rigid_box_motion`; the boxes of
-    # `box_pixels` over the pair-major P*B target images, in its order); None for a dense field or an override
 
     @property
     def pairs(self) -> list[PairOutput]:
@@ -237,14 +234,6 @@ def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: lis
     >>> rigid_box_field(field, None, [torch.tensor([[0.0, 0.0, 2.0, 2.0]])])[0, 2].tolist()
     [[0.5, 0.5, 0.0, 0.0], [0.5, 0.5, 0.0, 0.0]]
     """
-    return rigid_box_motion(field, weight, boxes)[0]
-
-
-def rigid_box_motion(
-    field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor]
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """`rigid_box_field` and the box translations v_k it spreads: ([B,3,H,W], [K,3]), K the boxes of
-    `box_pixels(boxes, H, W)` in its order (empty and out-of-image boxes skipped)."""
     B, _, H, W = field.shape
     weight = torch.ones_like(field[:, :1]) if weight is None else weight
     check_shape(weight, "B,1,H,W", "weight", {"B": B, "H": H, "W": W})
@@ -259,7 +248,7 @@ def rigid_box_motion(
     total = field.new_zeros(K, 3).index_add(0, px.box, w_own[:, None] * f)
     v = total / field.new_zeros(K).index_add(0, px.box, w_own).clamp_min(RIGID_EPS)[:, None]  # [K,3]
     out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), w[own, None] * v[px.box[own]])
-    return out.view(B, H, W, 3).permute(0, 3, 1, 2) + 0.0 * field, v  # + 0 x field: a graph even without boxes
+    return out.view(B, H, W, 3).permute(0, 3, 1, 2) + 0.0 * field  # + 0 x field: a graph even without boxes
 
 
 @contextmanager
@@ -375,8 +364,7 @@ class DacsacModel(nn.Module):
                 raise KeyError("this model's residual field lives in the boxes (residual_in_boxes, rigid_boxes): "
                                "give batch['boxes']")
             boxes = [batch["boxes"][b][t] for t in tgt for b in range(B)]
-        residual, res_maps, vectors = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B,
-                                                     boxes)
+        residual, res_maps = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B, boxes)
         final = inverse_warp(I1, D2, T_21, KP, residual=residual, src_depth=D1)  # Eq. 2
         inconsistency = geometric_inconsistency(final.computed_depth, final.projected_depth)
         consistent = inconsistency_mask(inconsistency, self.inconsistency_threshold)
@@ -397,7 +385,7 @@ class DacsacModel(nn.Module):
             consistent=consistent,
         )
         attention = {"ego": ego_maps, "res": res_maps}
-        return PipelineOutput(images, depths, K, pairs, stacked, attention, residual_enabled, self.height_prior, vectors)
+        return PipelineOutput(images, depths, K, pairs, stacked, attention, residual_enabled, self.height_prior)
 
     def _depths(self, images: torch.Tensor, override: torch.Tensor | None) -> torch.Tensor:
         """DepthNet on all B*S frames at once, or the override -> [B,S,1,H,W]."""
@@ -456,11 +444,11 @@ class DacsacModel(nn.Module):
         overrides: dict,
         B: int,
         boxes: list[torch.Tensor] | None = None,
-    ) -> tuple[torch.Tensor, AttentionMaps, torch.Tensor | None]:
+    ) -> tuple[torch.Tensor, AttentionMaps]:
         """Stage 2: T_res [P*B,3,H,W] from (I_hat_ego, D_hat_ego, I2, D2), zero when off, or the override;
-        the res DAM maps of the call [P*B,1,h,w] ({} when the network did not run); the box vectors [K,3]
-        (`rigid_boxes`, else None). `boxes` (the targets' boxes, pair-major P*B): the network's field is kept
-        in them (`residual_in_boxes`) or made one motion per box (`rigid_boxes`)."""
+        and the res DAM maps of the call [P*B,1,h,w] ({} when the network did not run). `boxes` (the targets'
+        boxes, pair-major P*B): the network's field is kept in them (`residual_in_boxes`) or made one motion
+        per box (`rigid_boxes`)."""
         H, W = I2.shape[-2:]
         if "residual" in overrides:
             if not enabled:
@@ -471,14 +459,13 @@ class DacsacModel(nn.Module):
                 raise ValueError(f"the residual override has no field for pairs {missing}")
             for p in pairs:
                 _check_override(f"residual[{p}]", given[p], (B, 3, H, W))
-            return torch.cat([given[p] for p in pairs]), {}, None
+            return torch.cat([given[p] for p in pairs]), {}
         if not enabled:
-            return I2.new_zeros(I2.shape[0], 3, H, W), {}, None
+            return I2.new_zeros(I2.shape[0], 3, H, W), {}
         if self.rigid_boxes:
             field, mask, maps = self.motion_net.residual_parts(ego_image, ego_depth, I2, D2)
-            residual, vectors = rigid_box_motion(field, mask, boxes)
-            return residual, maps, vectors
+            return rigid_box_field(field, mask, boxes), maps
         residual, maps = self.motion_net.residual(ego_image, ego_depth, I2, D2, with_attention=True)
         if self.residual_in_boxes:
             residual = residual * boxes_to_mask(boxes, H, W)
-        return residual, maps, None
+        return residual, maps

@@ -229,21 +229,3 @@ def test_motion_mask_multiplies_the_field_by_the_sigmoid_of_a_fourth_channel():
     assert plain.residual(*inputs).shape == field.shape == (B, 3, H, W)
     assert plain.residual_parts(*inputs)[1] is None
     assert [block.out.out_channels for block in plain.residual_decoder.refine] == [3] * 6
-
-
-def test_residual_depth_pixel_multiplies_the_raw_field_by_each_pixels_depth():
-    """model.residual_depth "pixel": residual = raw x 0.01 x D_b at each pixel (a far pixel's raw unit is a longer move)."""
-    net = MotionNet("lite", residual_depth="pixel").eval()
-    raw = torch.zeros(1, 3, H, W)
-    raw[:, 0] = 2.0  # every pixel moves 2 raw units along x
-    net.residual_decoder.forward = lambda features: raw
-    I_a, D_a, I_b, D_b = _inputs(1)
-    D_b = torch.full_like(D_b, 4.0)
-    D_b[..., : W // 2] = 40.0  # the left half is ten times farther
-    with torch.no_grad():
-        field = net.residual(I_a, D_a, I_b, D_b)
-    assert torch.allclose(field[0, 0, :, : W // 2], torch.full((H, W // 2), 0.8))  # 2 x 0.01 x 40
-    assert torch.allclose(field[0, 0, :, W // 2 :], torch.full((H, W - W // 2), 0.08))  # 2 x 0.01 x 4
-    assert field[:, 1:].abs().max() == 0
-    with pytest.raises(ValueError, match="residual_depth"):
-        MotionNet("lite", residual_depth="mean")

@@ -19,7 +19,6 @@ from dacsac_lite.pipeline import (
     gt_residual_overrides,
     inverse_consistent_poses,
     rigid_box_field,
-    rigid_box_motion,
     segment,
 )
 from dacsac_lite.train.phases import LOSS_KEYS as PHASE_LOSS_KEYS
@@ -420,8 +419,6 @@ def test_rigid_box_field_by_hand():
     assert out[0, 0, 0, 0] == pytest.approx(14 / 3) and out[0, 0, 1, 1] == pytest.approx(7 / 3)
     assert out[0, 0, 0, 1] == 0 and out[0, 0, 1, 0] == 0  # weight 0: they do not move
     assert torch.allclose(out[0, 2, :, 3:6], torch.full((3, 3), 0.25)) and out[0, 1].abs().max() == 0
-    _, vectors = rigid_box_motion(field, weight, boxes)  # the vectors it spread, one row per box
-    assert torch.allclose(vectors, torch.tensor([[14 / 3, 0.0, 0.0], [0.0, 0.0, 1.0]]))
 
 
 def test_rigid_box_field_overlap_gradient_and_no_boxes():

@@ -47,7 +47,6 @@ DAM_POSITIONS = {
 }
 OUTPUT_SCALE = 0.01
 FIELD_INIT_SCALE = 0.01
-RESIDUAL_DEPTHS = ("pair", "pixel")  # the depth a raw residual output is multiplied by (`MotionNet`)
 REFINE_MIN_CHANNELS = 4  # Gordon et al. 2019: each refinement tower has max(4, feature channels) channels
 
 AttentionMaps = dict[str, torch.Tensor]  # DAM attention maps [B,1,h,w] of one call, by encoder block ("layer4.1", ...)
@@ -175,10 +174,6 @@ class MotionNet(nn.Module):
     `motion_mask` (a departure, `model.motion_mask`; off: the paper's O_psi): the decoder refines a fourth
     channel, a mask logit m, and the field is `field * sigmoid(m)` (Dynamo-Depth's motion mask): where the
     object ends is then one sigmoid's edge instead of a 3-vector falling to zero.
-    `residual_depth` "pair" (default: the field in the pair's depth scale d_mean, as the ego translation) or
-    "pixel" (a departure, `model.residual_depth`): `raw * residual_scale * D_b` at each pixel (D_b detached), so a
-    raw output moves a far pixel as many image pixels as a near one (translation t at depth Z moves it ~ f t / Z)
-    and a far car's few pixels are not also Z / d_mean times weaker.
     `ego_vector` and `residual` with `with_attention=True` also return the DAM maps of their call (no state is
     kept between calls).
     """
@@ -192,12 +187,8 @@ class MotionNet(nn.Module):
         residual_scale: float = OUTPUT_SCALE,
         refine_channels: int = REFINE_MIN_CHANNELS,
         motion_mask: bool = False,
-        residual_depth: str = "pair",
     ) -> None:
         super().__init__()
-        if residual_depth not in RESIDUAL_DEPTHS:
-            raise ValueError(f"residual_depth must be one of {RESIDUAL_DEPTHS}, got {residual_depth!r}")
-        self.residual_depth = residual_depth
         if not residual_scale > 0:
             raise ValueError(f"residual_scale must be positive, got {residual_scale}")
         if isinstance(refine_channels, bool) or not isinstance(refine_channels, int) or refine_channels < 1:
@@ -278,6 +269,5 @@ class MotionNet(nn.Module):
         x, d_mean = normalize_motion_input(I_a, D_a, I_b, D_b)
         features, maps = self.encode(x, "res")
         raw = self.residual_decoder(features)
-        depth = d_mean.view(-1, 1, 1, 1) if self.residual_depth == "pair" else D_b.detach()
-        field = raw[:, :3] * (self.residual_scale * depth)
+        field = raw[:, :3] * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
         return field, (torch.sigmoid(raw[:, 3:]) if self.motion_mask else None), maps

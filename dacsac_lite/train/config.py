@@ -56,7 +56,6 @@ class ModelConfig:
     residual_scale: float = 0.01  # residual field = raw output x this x the pair's depth scale (`nets.motion`)
     refine_channels: int = 4  # least width of the residual decoder's refinement towers (Gordon et al.: 4)
     motion_mask: bool = False  # residual = field x sigmoid(mask logit), a fourth decoder channel (a departure)
-    residual_depth: str = "pair"  # raw residual x the pair's depth scale, or "pixel": x each pixel's depth (a departure)
     height_prior: float = DEFAULT_HEIGHT_PRIOR  # initial object height of L_h (depth units)
     learn_height_prior: bool = True  # the height prior is a parameter trained with DepthNet
     splat_upscale: int = DEFAULT_SPLAT_UPSCALE  # sub-pixel samples per side of the stage-1 forward warp
@@ -314,13 +313,12 @@ def flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 # Fields added after checkpoints were published, with the value the code had before them: at that value a
 # field is left out of the fingerprints (old checkpoints keep theirs) and a config without it reads as it.
 LEGACY_DEFAULTS: dict[str, Any] = {
-    "model.residual_scale": 0.01, "model.refine_channels": 4, "model.motion_mask": False, "model.residual_depth": "pair", "model.height_prior": 1.5,
+    "model.residual_scale": 0.01, "model.refine_channels": 4, "model.motion_mask": False, "model.height_prior": 1.5,
     "model.learn_height_prior": True, "model.splat_upscale": 2, "model.inconsistency_threshold": 0.1, "model.residual_in_boxes": False,
     "model.rigid_boxes": False, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
-    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.ramp_steps": {}, "loss.box_search": 0.0, "loss.box_search_mode": "l1",
-    "train.oracle": [],
+    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.ramp_steps": {}, "train.oracle": [],
 }
 
 
@@ -331,7 +329,7 @@ def _digest(flat: dict[str, Any]) -> str:
 
 NOT_ARCHITECTURE = frozenset(
     {"model.imagenet_weights", "model.height_prior", "model.learn_height_prior", "model.splat_upscale",
-     "model.inconsistency_threshold", "model.residual_in_boxes", "model.rigid_boxes", "model.residual_depth"}
+     "model.inconsistency_threshold", "model.residual_in_boxes", "model.rigid_boxes"}
 )  # model fields that do not change which weights a model has
 
 

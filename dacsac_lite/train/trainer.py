@@ -96,8 +96,7 @@ def build_model(cfg: Config) -> DacsacModel:
     depth = DepthNet(preset=m.preset, pretrained=m.imagenet_weights)
     motion = MotionNet(preset=m.preset, dam_position=m.dam_position, shared_encoder=m.shared_encoder,
                        pretrained=m.imagenet_weights, residual_scale=m.residual_scale,
-                       refine_channels=m.refine_channels, motion_mask=m.motion_mask,
-                       residual_depth=m.residual_depth)
+                       refine_channels=m.refine_channels, motion_mask=m.motion_mask)
     return DacsacModel(
         depth, motion, preset=m.preset, height_prior=m.height_prior, learn_height_prior=m.learn_height_prior,
         splat_upscale=m.splat_upscale, inconsistency_threshold=m.inconsistency_threshold,
