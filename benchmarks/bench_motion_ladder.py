@@ -332,6 +332,44 @@ with the soft product's gradient (a straight-through estimator), so that all of 
 0.61 0.54 0.43 against 0.42 0.78 0.50 (the 150-400 px cars 0.52 against 0.67); with the straight-through gradient
 on the mask alone, the field died at zero within 50 steps.
 
+Telling a far car which way it moves (600 steps of R phase 2 + rigid_boxes + motion_mask, seed 0 unless said;
+approaching / receding as above; "length": the median ratio of a car's mean predicted to its mean true vector):
+
+    rung 1                                                          EPE cos IoU      approaching         receding
+                                                                                     IoU  cos   length   IoU  length
+    the owned-pixel mean (n1_p2_600_rigid_own; the baseline)        0.49 0.81 0.41   0.14 -0.98 0.18     0.74 0.79
+      seed 1 (n1_p2_600_rigid_own_seed1)                            0.52 0.80 0.39   0.11 -0.98 0.19     0.72 0.93
+      + model.residual_depth pixel (the raw field times each        0.43 0.84 0.46   0.24 -0.90          0.74
+        pixel's own depth; tried, reverted; ..._pixdepth) seed 1:   0.54 0.81 0.39   0.12 -0.98 0.24     0.72 0.96
+      + loss.box_search 0.1 (tried, reverted; ..._search01)         0.60 0.84 0.42   0.20 -0.58 0.18     0.69 0.76
+        seed 1 (..._search01_seed1)                                 0.48 0.84 0.40   0.14 -0.67          0.71
+      + loss.box_search 1.0 from a zero field (..._search1), and    the field stays at zero: EPE ratio 1.00,
+        its "sign" mode (..._searchsign; both stopped)              IoU 0.00 at step 300
+      600 steps of the baseline, then 300 with box_search 1.0       0.49 0.86 0.38   0.14 -0.33          0.68
+        (n1_p2_600own_then300search; the same 300 without: 0.44 0.83 0.44)
+      + train.lr_decay 0.1 (lr falls by a half cosine to 5e-5;      0.55 0.81 0.39
+        tried, reverted; n1_p2_600_rigid_decay)
+      + lambda_ms 0 (n1_p2_600_rigid_ms0)                           0.55 0.82 0.37   0.11 -0.96 0.12     0.69 0.56
+      + lambda_mp 0 (n1_p2_600_rigid_mp0)                           0.55 0.79 0.42   0.16 -0.97 0.18     0.73 0.75
+    dense (residual_in_boxes) + mask 300 steps, then rigid 300      0.55 0.84 0.43   0.21 -0.95          0.69
+      (n1_p2_300_dense_mask, then --init; n1_p2_300dense_300rigid)
+
+`loss.box_search` (tried, reverted) used what one vector per box allows, a search where descent fails: keep v_k's
+x and y, try 13 values of its z (-3 to 3 times the batch's mean ego translation) on the pixels the box owns, take
+the one with the lowest lambda_p x (L_p's L1 part) + lambda_g x D_diff, and pull v_z to it (L1 in units of the ego
+translation; "sign": only across zero). With the baseline's x and y (its 600-step weights) the search gives the
+true sign for 89 % of the approaching cars under 150 px (the network: none of them) and lies a median 0.17 m from
+their true t_z (the network 1.54 m); with x = y = 0, 63 % (68 % with SSIM in the cost, which on 13 candidate
+images would cost more than the step). In training it costs 1.4 x a step, turns the approaching cars' median
+cosine from -0.98 to -0.58 / -0.67 (seeds 0 / 1) and leaves their IoU where it was (0.20 / 0.14). From a zero
+field, at weight 1, its targets (noisy while x and y are still zero) hold the field at zero. The IoU does not
+follow the cosine because what the approaching cars lack is length: a car counts as moving only where its
+box's refined motion is at least 0.1 m, and the approaching cars move 0.18 of their true length (the receding
+ones 0.79-0.93) -- even those over 150 px that point the right way (cosine 1.00) move 0.27-0.30 m where the truth
+is 1.17 m (a probe of `MotionNet.residual_parts` on the validation cars). With the search their mask rises from
+0.26 to 0.67 and their |T_res| stays at 0.19 m. The motion terms do not shorten them: without L_ms they are shorter
+still (0.12), without L_mp the same (0.18).
+
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
     rung 2 (true pose), R: phase 1 leaves the depth at the constant solution (AbsRel 0.584, a constant's
