@@ -368,7 +368,9 @@ box's refined motion is at least 0.1 m, and the approaching cars move 0.18 of th
 ones 0.79-0.93) -- even those over 150 px that point the right way (cosine 1.00) move 0.27-0.30 m where the truth
 is 1.17 m (a probe of `MotionNet.residual_parts` on the validation cars). With the search their mask rises from
 0.26 to 0.67 and their |T_res| stays at 0.19 m. The motion terms do not shorten them: without L_ms they are shorter
-still (0.12), without L_mp the same (0.18).
+still (0.12), without L_mp the same (0.18). The mask does (the same probe, the baseline's weights): the approaching
+cars over 150 px carry a box vector of 0.99 m (truth 1.17 m, cosine 1.00), but their mask on the car is 0.36, so they
+move 0.30 m; the receding cars' mask is 0.94. Under 150 px both fail: mask 0.26, vector 0.47 m pointing back.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
