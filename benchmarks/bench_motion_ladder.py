@@ -583,9 +583,11 @@ def spread(root: Path, out: Path, overrides: list[str]) -> dict[str, dict[str, f
     return table
 
 
-def car_means(residual: torch.Tensor, truth: torch.Tensor, car: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The mean predicted and the mean true vector [3] over a car's pixels: fields [3,H,W], car bool [H,W]."""
-    return residual[:, car].mean(1), truth[:, car].mean(1)
+def car_agreement(residual: torch.Tensor, truth: torch.Tensor, car: torch.Tensor) -> tuple[float, float, torch.Tensor]:
+    """A car's mean predicted vector against its mean true one g (over its pixels): fields [3,H,W], car bool [H,W]
+    -> (their cosine, length ratio predicted / true, g [3])."""
+    p, g = residual[:, car].mean(1), truth[:, car].mean(1)
+    return float(torch.nn.functional.cosine_similarity(p, g, dim=0)), float(p.norm() / g.norm().clamp_min(1e-6)), g
 
 
 def inliers_not_car(inliers: torch.Tensor, car: torch.Tensor, margin: float = 0.1) -> float:
@@ -617,8 +619,7 @@ def diagnose(cfg, checkpoint: Path) -> dict:
     cars: dict[str, list[float]] = {"cosine": [], "magnitude_ratio": [], "inlier_share": [], "inliers_not_car": []}
     px_stats: dict[str, list[torch.Tensor]] = {k: [] for k in ("fg_not_car", "fg_alive", "fg_saturated", "bg_alive", "bg_saturated")}
     sizes, true_z = [], []  # per moving car with a box: its pixels, its mean true motion along the optical axis
-    per_car = {"iou": [], "true_iou": [], "cosine": [], "length": []}  # ... its IoU, the truth's, its mean vectors' cosine
-    # and length ratio (predicted / true)
+    per_car = {"iou": [], "true_iou": [], "cosine": [], "length": []}  # ... its IoU, the truth's, `car_agreement`
     with torch.no_grad():
         for batch in trainer.validation_batches():
             batch = to_device(batch, trainer.device)
@@ -638,16 +639,16 @@ def diagnose(cfg, checkpoint: Path) -> dict:
                     sizes.append(int(car.sum()))
                     for key, seg in segs.items():
                         per_car[key].append(mask_iou(seg[b, 0].cpu().numpy() & inside, car))
-                    p, g = car_means(residual[b], truth[b], torch.from_numpy(car))
-                    per_car["cosine"].append(float(torch.nn.functional.cosine_similarity(p, g, dim=0)))
-                    per_car["length"].append(float(p.norm() / g.norm().clamp_min(1e-6)))
+                    cosine, length, g = car_agreement(residual[b], truth[b], torch.from_numpy(car))
+                    per_car["cosine"].append(cosine)
+                    per_car["length"].append(length)
                     true_z.append(float(g[2]))
             for b in range(len(boxes)):
                 for k in torch.unique(instance[b][moving[b]]).tolist():
                     car = instance[b] == k
-                    p, g = car_means(residual[b], truth[b], car)
-                    cars["cosine"].append(float(torch.nn.functional.cosine_similarity(p, g, dim=0)))
-                    cars["magnitude_ratio"].append(float(p.norm() / g.norm().clamp_min(1e-6)))
+                    cosine, length, _ = car_agreement(residual[b], truth[b], car)
+                    cars["cosine"].append(cosine)
+                    cars["magnitude_ratio"].append(length)
                     cars["inlier_share"].append(float((result.inlier_map[b, 0][car] > 0.5).float().mean()))
                     cars["inliers_not_car"].append(inliers_not_car(result.inlier_map[b, 0] > 0.5, car))
             B, _, H, W = residual.shape
