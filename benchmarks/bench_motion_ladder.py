@@ -365,12 +365,11 @@ cosine from -0.98 to -0.58 / -0.67 (seeds 0 / 1) and leaves their IoU where it w
 field, at weight 1, its targets (noisy while x and y are still zero) hold the field at zero. The IoU does not
 follow the cosine because what the approaching cars lack is length: a car counts as moving only where its
 box's refined motion is at least 0.1 m, and the approaching cars move 0.18 of their true length (the receding
-ones 0.79-0.93) -- even those over 150 px that point the right way (cosine 1.00) move 0.27-0.30 m where the truth
-is 1.17 m (a probe of `MotionNet.residual_parts` on the validation cars). With the search their mask rises from
-0.26 to 0.67 and their |T_res| stays at 0.19 m. The motion terms do not shorten them: without L_ms they are shorter
-still (0.12), without L_mp the same (0.18). The mask does (the same probe, the baseline's weights): the approaching
-cars over 150 px carry a box vector of 0.99 m (truth 1.17 m, cosine 1.00), but their mask on the car is 0.36, so they
-move 0.30 m; the receding cars' mask is 0.94. Under 150 px both fail: mask 0.26, vector 0.47 m pointing back.
+ones 0.79-0.93). The motion terms do not shorten them: without L_ms they are shorter still (0.12), without L_mp
+the same (0.18). The mask does (a probe of `MotionNet.residual_parts` on the validation cars, the baseline's
+weights): the approaching cars over 150 px carry a box vector of 0.99 m (truth 1.17 m, cosine 1.00), but their mask
+on the car is 0.36, so they move 0.30 m; the receding cars' mask is 0.94. Under 150 px both fail: mask 0.26, vector
+0.47 m pointing back. With the search the mask on those rises to 0.67 and their |T_res| stays at 0.19 m.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
