@@ -29,7 +29,7 @@ isolate the others: `"depth"` [B,S,1,H,W] (strictly positive), `"pose"` [B,S,4,4
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 
@@ -37,7 +37,8 @@ import torch
 import torch.nn as nn
 
 from dacsac_lite.csac import CSACResult, csac_loss
-from dacsac_lite.csac_kernels import box_pixels, owned_rows
+from dacsac_lite.box_search import search_z
+from dacsac_lite.csac_kernels import BoxPixels, box_pixels, owned_rows
 from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency, inconsistency_mask
@@ -220,13 +221,19 @@ def inverse_consistent_poses(vectors: Mapping[Pair, torch.Tensor]) -> dict[Pair,
 RIGID_EPS = 1e-8  # least mask weight of a box in `rigid_box_field`'s mean (a box whose mask is ~0 everywhere)
 
 
-def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor]) -> torch.Tensor:
+def rigid_box_field(
+    field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor], peak: bool = False,
+    refine: Callable[[torch.Tensor, BoxPixels, torch.Tensor], torch.Tensor] | None = None,
+) -> torch.Tensor:
     """One translation per detection box (Insta-DM's rigid object motion): field [B,3,H,W] -> [B,3,H,W].
 
     `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): each box pixel belongs to one box, the
     largest box over it (the nearer object occludes the farther, smaller one); box k's translation is the
     weighted mean `v_k = sum_p w_p f_p / sum_p w_p` of the field over the pixels it owns, and each of them moves
-    by `w_p v_k`; pixels outside every box do not move. `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC (a box outside
+    by `w_p v_k`; pixels outside every box do not move. `peak` (a departure, `model.mask_peak`): each pixel moves
+    by `(w_p / max_k w) v_k`, the mask divided by its largest value over the pixels box k owns, so the mask
+    only shapes the object and how far it moves is the vector's alone. `refine(v [K,3], px, own) -> [K,3]`
+    replaces the box vectors before they are spread (`model.box_search`; px: `box_pixels`, own: `owned_rows`). `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC (a box outside
     the image moves nothing). NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
 
     >>> field = torch.zeros(1, 3, 2, 4)
@@ -247,6 +254,11 @@ def rigid_box_field(field: torch.Tensor, weight: torch.Tensor | None, boxes: lis
     w_own = w * own  # a box's mean runs over the pixels it owns (an occluded part belongs to the occluder)
     total = field.new_zeros(K, 3).index_add(0, px.box, w_own[:, None] * f)
     v = total / field.new_zeros(K).index_add(0, px.box, w_own).clamp_min(RIGID_EPS)[:, None]  # [K,3]
+    if refine is not None:
+        v = refine(v, px, own)
+    if peak:
+        top = field.new_zeros(K).scatter_reduce(0, px.box, w_own, "amax", include_self=False)
+        w = w / top.clamp_min(RIGID_EPS)[px.box]
     out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), w[own, None] * v[px.box[own]])
     return out.view(B, H, W, 3).permute(0, 3, 1, 2) + 0.0 * field  # + 0 x field: a graph even without boxes
 
@@ -286,7 +298,10 @@ class DacsacModel(nn.Module):
     paper's dense field; a departure when True): the predicted residual field is zero outside the target's
     detection boxes (`batch["boxes"]`, the prior CSAC already takes), so no motion is spent on static pixels.
     `rigid_boxes` (default False; a departure when True): one translation per box, `rigid_box_field` of the
-    network's field and motion mask (Insta-DM's per-object rigid motion; zero outside the boxes too).
+    network's field and motion mask (Insta-DM's per-object rigid motion; zero outside the boxes too);
+    `mask_peak` (default False; a departure) divides each box's mask by its peak (`rigid_box_field`);
+    `box_search` (default False; a departure) finds each box's motion along the optical axis by a search
+    in the forward pass (`box_search.search_z`).
     """
 
     def __init__(
@@ -301,6 +316,8 @@ class DacsacModel(nn.Module):
         inverse_consistent_ego: bool = True,
         residual_in_boxes: bool = False,
         rigid_boxes: bool = False,
+        mask_peak: bool = False,
+        box_search: bool = False,
     ) -> None:
         super().__init__()
         if not height_prior > 0:
@@ -317,6 +334,8 @@ class DacsacModel(nn.Module):
         self.inverse_consistent_ego = inverse_consistent_ego
         self.residual_in_boxes = residual_in_boxes
         self.rigid_boxes = rigid_boxes
+        self.mask_peak = mask_peak
+        self.box_search = box_search
 
     def forward(
         self,
@@ -364,7 +383,9 @@ class DacsacModel(nn.Module):
                 raise KeyError("this model's residual field lives in the boxes (residual_in_boxes, rigid_boxes): "
                                "give batch['boxes']")
             boxes = [batch["boxes"][b][t] for t in tgt for b in range(B)]
-        residual, res_maps = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B, boxes)
+        search = (I1, D1, T_21, KP, ego.valid) if self.box_search else None
+        residual, res_maps = self._residual(ego.image, ego.depth, I2, D2, pairs, residual_enabled, overrides, B, boxes,
+                                            search)
         final = inverse_warp(I1, D2, T_21, KP, residual=residual, src_depth=D1)  # Eq. 2
         inconsistency = geometric_inconsistency(final.computed_depth, final.projected_depth)
         consistent = inconsistency_mask(inconsistency, self.inconsistency_threshold)
@@ -444,11 +465,12 @@ class DacsacModel(nn.Module):
         overrides: dict,
         B: int,
         boxes: list[torch.Tensor] | None = None,
+        search: tuple[torch.Tensor, ...] | None = None,
     ) -> tuple[torch.Tensor, AttentionMaps]:
         """Stage 2: T_res [P*B,3,H,W] from (I_hat_ego, D_hat_ego, I2, D2), zero when off, or the override;
         and the res DAM maps of the call [P*B,1,h,w] ({} when the network did not run). `boxes` (the targets'
         boxes, pair-major P*B): the network's field is kept in them (`residual_in_boxes`) or made one motion
-        per box (`rigid_boxes`)."""
+        per box (`rigid_boxes`). `search`: (I1, D1, T_21, K, stage-1 valid) of the pairs for `box_search`."""
         H, W = I2.shape[-2:]
         if "residual" in overrides:
             if not enabled:
@@ -464,7 +486,12 @@ class DacsacModel(nn.Module):
             return I2.new_zeros(I2.shape[0], 3, H, W), {}
         if self.rigid_boxes:
             field, mask, maps = self.motion_net.residual_parts(ego_image, ego_depth, I2, D2)
-            return rigid_box_field(field, mask, boxes), maps
+            refine = None
+            if search is not None:
+                I1, D1, T_21, K, keep = search
+                refine = lambda v, px, own: torch.cat(  # noqa: E731
+                    [v[:, :2], search_z(v, px, own, I1, D1, I2, D2, T_21, K, keep)[:, None]], dim=1)
+            return rigid_box_field(field, mask, boxes, peak=self.mask_peak, refine=refine), maps
         residual, maps = self.motion_net.residual(ego_image, ego_depth, I2, D2, with_attention=True)
         if self.residual_in_boxes:
             residual = residual * boxes_to_mask(boxes, H, W)

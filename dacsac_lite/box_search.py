@@ -1,0 +1,75 @@
+"""Box search (a departure, `model.box_search`): each rigid box's motion along the optical axis found by trying it.
+
+With `model.rigid_boxes` every detection box moves by one translation v_k (`pipeline.rigid_box_field`). A far
+car's v_z is what descent does not find: a translation t at depth Z moves its pixels ~ f t / Z, the box has
+~ 1 / Z^2 pixels, and where the warp of a small car misses it in the source frame the depth behind it (L_g's
+D_diff) pulls the car away from the camera. On the ladder's validation streets the far cars that drive towards
+the camera end up moving away with it (benchmarks/bench_motion_ladder.py, "Telling a far car which way it
+moves"). A search needs no gradient: keep the network's v_x and v_y, try `SEARCH_STEPS` values of v_z on the
+pixels box k owns, and keep the one whose final warp costs least,
+
+    cost_k(z) = mean over the box's kept pixels of  |I2 - I_hat(z)|_1 + GEOMETRIC_WEIGHT x D_diff(z),
+
+an L1 photometric error and the depth inconsistency of the warp (Eq. 2 with the box moved by (v_x, v_y, z),
+its mask ignored). The search runs in the forward pass, in training and at inference; v_z then carries no
+gradient, v_x, v_y and the mask learn as before.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dacsac_lite.csac_kernels import BoxPixels
+from dacsac_lite.geometry import inverse_warp
+from dacsac_lite.losses import geometric_inconsistency
+
+SEARCH_STEPS = torch.linspace(-3.0, 3.0, 13)  # candidate v_z, in units of the batch's mean camera translation length
+GEOMETRIC_WEIGHT = 100.0  # D_diff against the L1 error: the ladder recipe's lambda_g 30 / (lambda_p 1 x gamma1 0.3)
+
+
+def ego_scale(T_2_to_1: torch.Tensor) -> torch.Tensor:
+    """The batch's mean camera translation length (the unit of `SEARCH_STEPS`): T [N,4,4] -> scalar (>= 1e-6)."""
+    return T_2_to_1[:, :3, 3].norm(dim=1).mean().clamp_min(1e-6)
+
+
+def candidate_fields(vectors: torch.Tensor, z: torch.Tensor, owner: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+    """Every box's pixels moved by (v_x, v_y, z_j): vectors [K,3], z [J], owner [N*H*W] (the box that owns a
+    pixel, -1 outside every box), shape (N, 3, H, W) -> J fields [J*N,3,H,W] (candidate-major)."""
+    N, _, H, W = shape
+    inside = owner >= 0
+    fields = vectors.new_zeros(len(z), N * H * W, 3)
+    fields[:, inside, :2] = vectors[owner[inside], :2]
+    fields[:, inside, 2] = z[:, None]
+    return fields.view(len(z), N, H, W, 3).permute(0, 1, 4, 2, 3).flatten(0, 1)
+
+
+@torch.no_grad()
+def search_z(
+    vectors: torch.Tensor, px: BoxPixels, own: torch.Tensor, I1: torch.Tensor, D1: torch.Tensor, I2: torch.Tensor,
+    D2: torch.Tensor, T_2_to_1: torch.Tensor, K: torch.Tensor, keep: torch.Tensor,
+) -> torch.Tensor:
+    """The lowest-cost v_z of every box (module docstring) -> [K] in depth units.
+
+    vectors [K,3] (the boxes of `px`, in its order); own [P] (`owned_rows`); I1, I2 [N,3,H,W]; D1, D2
+    [N,1,H,W]; T_2_to_1 [N,4,4]; K [N,3,3]; keep [N,1,H,W] bool (pixels the stage-1 warp reached). A box
+    with no kept pixel keeps its own v_z.
+    """
+    N, _, H, W = I2.shape
+    J, rows = len(SEARCH_STEPS), px.pixel[own]
+    owner = torch.full((N * H * W,), -1, dtype=torch.long, device=I2.device)
+    owner[rows] = px.box[own]
+    z = SEARCH_STEPS.to(I2) * ego_scale(T_2_to_1)
+    warp = inverse_warp(I1.repeat(J, 1, 1, 1), D2.repeat(J, 1, 1, 1), T_2_to_1.repeat(J, 1, 1), K.repeat(J, 1, 1),
+                        residual=candidate_fields(vectors, z, owner, I2.shape), src_depth=D1.repeat(J, 1, 1, 1))
+
+    def at_rows(x: torch.Tensor) -> torch.Tensor:  # [J*N,C,H,W] -> [J,Q,C] at the owned box pixels
+        return x.view(J, N, x.shape[1], H * W).permute(0, 1, 3, 2).reshape(J, N * H * W, -1)[:, rows]
+
+    target = I2.permute(0, 2, 3, 1).reshape(N * H * W, 3)[rows]  # [Q,3]
+    inconsistency = geometric_inconsistency(warp.computed_depth, warp.projected_depth)
+    cost = (at_rows(warp.image) - target).abs().mean(-1) + GEOMETRIC_WEIGHT * at_rows(inconsistency)[..., 0]  # [J,Q]
+    kept = (at_rows(warp.valid)[..., 0] & keep.reshape(-1)[rows]).to(cost.dtype)
+    total = cost.new_zeros(J, len(vectors)).index_add(1, px.box[own], cost * kept)
+    count = cost.new_zeros(J, len(vectors)).index_add(1, px.box[own], kept)
+    best = z[torch.where(count > 0, total / count.clamp_min(1), torch.full_like(total, float("inf"))).argmin(0)]
+    return torch.where((count > 0).all(0), best, vectors[:, 2])

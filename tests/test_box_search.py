@@ -1,0 +1,67 @@
+"""model.box_search: the per-box search along z finds a known motion in the forward pass; its pieces by hand."""
+
+import pytest
+import torch
+
+from dacsac_lite.box_search import SEARCH_STEPS, candidate_fields, ego_scale, search_z
+from dacsac_lite.csac_kernels import box_pixels, owned_rows
+from dacsac_lite.geometry import inverse_warp
+from dacsac_lite.pipeline import DacsacModel
+
+H, W, Z = 40, 48, 10.0
+BOX = torch.tensor([[16.0, 14.0, 30.0, 26.0]])  # columns 16-29, rows 14-25
+K = torch.tensor([[[40.0, 0.0, W / 2], [0.0, 40.0, H / 2], [0.0, 0.0, 1.0]]])
+
+
+def _scene(z_true: float, texture: bool = True):
+    """Camera 1 m along x between frames, a plane at depth 10 (source depth 10 + z_true); the box's pixels
+    also move z_true along z. The target is built from the source by Eq. 2 with the box's motion: at z = z_true
+    the warp reproduces it exactly and the depths agree (D_diff 0)."""
+    g = torch.Generator().manual_seed(0)
+    source = torch.rand(1, 3, H, W, generator=g) if texture else torch.full((1, 3, H, W), 0.5)
+    pose = torch.eye(4).repeat(1, 2, 1, 1)
+    pose[0, 1, 0, 3] = 1.0  # T_1_to_0 = inverse(P_0) P_1: one unit along x
+    D1, D2 = torch.full((1, 1, H, W), Z + z_true), torch.full((1, 1, H, W), Z)
+    motion = torch.zeros(1, 3, H, W)
+    motion[0, 2, 14:26, 16:30] = z_true
+    target = inverse_warp(source, D2, pose[:, 1], K, residual=motion).image
+    batch = {"images": torch.stack([source, target], 1), "K": K, "boxes": [[BOX, BOX]]}
+    return batch, {"depth": torch.stack([D1, D2], 1), "pose": pose}, (source, D1, target, D2, pose[:, 1])
+
+
+def test_candidate_fields_move_each_box_pixel_by_its_x_y_and_each_z():
+    vectors = torch.tensor([[0.5, -0.25, 9.0]])
+    owner = torch.full((2 * 3,), -1)
+    owner[[1, 2]] = 0  # pixels 1 and 2 of a 2 x 3 image belong to box 0
+    fields = candidate_fields(vectors, torch.tensor([-1.0, 2.0]), owner, (1, 3, 2, 3))
+    assert fields.shape == (2, 3, 2, 3)
+    assert fields[1, :, 0, 2].tolist() == [0.5, -0.25, 2.0] and fields[0, :, 0, 1].tolist() == [0.5, -0.25, -1.0]
+    assert fields[:, :, 0, 0].abs().max() == 0 and fields[:, :, 1].abs().max() == 0
+
+
+@pytest.mark.parametrize("z_true", [1.0, -1.5])
+def test_the_model_moves_the_box_by_the_searched_z(z_true):
+    assert z_true in SEARCH_STEPS.tolist()  # the unit is the camera's 1 m
+    torch.manual_seed(0)
+    model = DacsacModel(preset="lite", rigid_boxes=True, box_search=True, splat_upscale=1)
+    batch, overrides, _ = _scene(z_true)
+    out = model(batch, overrides=overrides, pairs=[(0, 1)])
+    assert float(ego_scale(out.stacked.T_2_to_1)) == pytest.approx(1.0)
+    residual = out.pair(0, 1).residual[0]
+    assert torch.allclose(residual[2, 14:26, 16:30], torch.tensor(z_true))
+    assert residual[:, :14].abs().max() == 0 and residual[:, :, 30:].abs().max() == 0  # nothing outside the box
+    plain = DacsacModel(preset="lite", rigid_boxes=True, splat_upscale=1)
+    plain.load_state_dict(model.state_dict())
+    assert plain(batch, overrides=overrides, pairs=[(0, 1)]).pair(0, 1).residual[0, 2, 14:26, 16:30].abs().max() < 0.5
+
+
+def test_the_depth_inconsistency_alone_finds_z_on_a_flat_image():
+    """A flat grey image: the L1 error sees nothing; D_diff = |10 + z - (10 + 0.5)| / (...) is least at z = 0.5."""
+    _, _, (I1, D1, I2, D2, T) = _scene(0.5, texture=False)
+    px = box_pixels([BOX], H, W)
+    own = owned_rows(px, H * W)
+    vectors = torch.tensor([[0.0, 0.0, -2.0]])
+    keep = torch.ones(1, 1, H, W, dtype=torch.bool)
+    assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, keep).tolist() == pytest.approx([0.5])
+    nothing_kept = torch.zeros_like(keep)  # no pixel to judge by: the box keeps its own v_z
+    assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, nothing_kept).tolist() == [-2.0]
