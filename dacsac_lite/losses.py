@@ -23,7 +23,6 @@ SSIM is kornia's (`kornia.metrics.ssim`, see `photometric_error`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -189,31 +188,6 @@ def auto_mask(
     """
     _check("source", source, "B,3,H,W", check_shape(target, "B,3,H,W", "target"))
     return photometric_error(target, warped, gammas, window) < photometric_error(target, source, gammas, window)
-
-
-def min_source_mask(cost: torch.Tensor, targets: Sequence[int]) -> torch.Tensor:
-    """Monodepth2's minimum reprojection (Godard et al. 2019, Eq. 4) as a mask: the cheapest source per pixel.
-
-    cost [P*B,1,H,W]: a per-pixel cost of P pairs, pair-major (inf where a pair does not see the pixel; NaN
-    raises ValueError when `check_values()`); targets: each pair's target frame (len P).
-    -> bool [P*B,1,H,W], True where a pair's cost is the lowest among the pairs with its target (ties: all
-    of them). A target pixel that one source does not see (occluded there by a nearer object) costs more in
-    that pair, so the pair of the other source counts it instead.
-
-    >>> cost = torch.tensor([1.0, 0.2, 0.5, 0.7]).view(4, 1, 1, 1)  # 2 pairs x batch 2, one target frame
-    >>> min_source_mask(cost, [1, 1]).flatten().tolist()
-    [False, True, True, False]
-    """
-    P = len(targets)
-    dims = check_shape(cost, "N,1,H,W", "cost")
-    if check_values() and torch.isnan(cost).any():
-        raise ValueError("cost has NaN values")
-    if P == 0 or dims["N"] % P:
-        raise ValueError(f"cost has {dims['N']} rows, not a multiple of the {P} pairs")
-    per_pair = cost.view(P, -1, *cost.shape[1:])
-    frame = torch.as_tensor(list(targets))
-    best = torch.stack([per_pair[frame == frame[i]].amin(0) for i in range(P)])
-    return (per_pair <= best).view_as(cost)
 
 
 def photometric_loss(

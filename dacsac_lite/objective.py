@@ -28,10 +28,8 @@ from dacsac_lite.losses import (
     motion_consistency_loss,
     motion_regularization_loss,
     motion_smoothness_loss,
-    min_source_mask,
     motion_sparsity_loss,
     normalize_motion,
-    photometric_error,
     photometric_loss,
     sample_at,
     smoothness_loss,
@@ -73,11 +71,7 @@ class LossOptions:
       the reference): a pixel whose motion the image does not show (the road under a car, a parked car) is
       not pushed up to its box's refined motion;
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
-      steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms);
-    - `min_source`: L_p and L_g count each target pixel only in the pair whose source fits it best
-      (`losses.min_source_mask` of `lambda_p x photometric_error + lambda_g x D_diff`, Monodepth2's minimum
-      reprojection): a pixel that one neighbour frame does not see (the road beside a car that comes nearer,
-      hidden by it in the next frame) is not pushed to move there, so the residual field is not spent on it.
+      steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
 
     gammas: list[float] = field(default_factory=lambda: list(PAPER_GAMMAS))
@@ -97,7 +91,6 @@ class LossOptions:
     ms_norm: str = "l2"
     mr_gate: str = "none"
     ramp_steps: dict[str, int] = field(default_factory=dict)
-    min_source: bool = False
 
     def __post_init__(self) -> None:
         check_loss_options(self)
@@ -186,22 +179,6 @@ def photometric_evidence(
     return (better & f.valid).to(f.residual.dtype)
 
 
-@torch.no_grad()
-def cheapest_source(
-    outputs: PipelineOutput, valid: torch.Tensor, weights: Mapping[str, float], gammas: tuple[float, float], window: int
-) -> torch.Tensor:
-    """`loss.min_source`'s mask: True where a pair is the cheapest for its target pixel -> bool [P*B,1,H,W].
-
-    Cost `lambda_p photometric_error + lambda_g D_diff` of the final warp (infinite where `valid` is False);
-    `losses.min_source_mask` over the pairs that share a target frame.
-    """
-    f = outputs.stacked
-    I2 = _frames(outputs.images, [b for _, b in outputs.pair_keys])
-    cost = weights.get("p", 0.0) * photometric_error(I2, f.warped_image, gammas, window) + weights.get("g", 0.0) * f.inconsistency
-    cost = torch.where(valid, cost, torch.full_like(cost, float("inf")))
-    return min_source_mask(cost, [b for _, b in outputs.pair_keys])
-
-
 def objective(
     outputs: PipelineOutput, batch: Mapping, weights: Mapping[str, float], options: LossOptions | None = None
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -225,8 +202,6 @@ def objective(
     valid = f.valid & f.ego_valid if options.mask_disoccluded else f.valid
     residual = f.residual
     gammas = tuple(options.gammas)
-    if options.min_source:
-        valid = valid & cheapest_source(outputs, valid, weights, gammas, options.ssim_window)
 
     def photometric() -> torch.Tensor:
         mask = valid

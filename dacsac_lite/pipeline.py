@@ -222,7 +222,7 @@ RIGID_EPS = 1e-8  # least mask weight of a box in `rigid_box_field`'s mean (a bo
 
 
 def rigid_box_field(
-    field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor], peak: bool = False,
+    field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor],
     refine: Callable[[torch.Tensor, BoxPixels, torch.Tensor], torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """One translation per detection box (Insta-DM's rigid object motion): field [B,3,H,W] -> [B,3,H,W].
@@ -230,9 +230,7 @@ def rigid_box_field(
     `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): each box pixel belongs to one box, the
     largest box over it (the nearer object occludes the farther, smaller one); box k's translation is the
     weighted mean `v_k = sum_p w_p f_p / sum_p w_p` of the field over the pixels it owns, and each of them moves
-    by `w_p v_k`; pixels outside every box do not move. `peak` (a departure, `model.mask_peak`): each pixel moves
-    by `(w_p / max_k w) v_k`, the mask divided by its largest value over the pixels box k owns, so the mask
-    only shapes the object and how far it moves is the vector's alone. `refine(v [K,3], px, own) -> [K,3]`
+    by `w_p v_k`; pixels outside every box do not move. `refine(v [K,3], px, own) -> [K,3]`
     replaces the box vectors before they are spread (`model.box_search`; px: `box_pixels`, own: `owned_rows`). `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC (a box outside
     the image moves nothing). NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
 
@@ -256,9 +254,6 @@ def rigid_box_field(
     v = total / field.new_zeros(K).index_add(0, px.box, w_own).clamp_min(RIGID_EPS)[:, None]  # [K,3]
     if refine is not None:
         v = refine(v, px, own)
-    if peak:
-        top = field.new_zeros(K).scatter_reduce(0, px.box, w_own, "amax", include_self=False)
-        w = w / top.clamp_min(RIGID_EPS)[px.box]
     out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), w[own, None] * v[px.box[own]])
     return out.view(B, H, W, 3).permute(0, 3, 1, 2) + 0.0 * field  # + 0 x field: a graph even without boxes
 
@@ -299,7 +294,6 @@ class DacsacModel(nn.Module):
     detection boxes (`batch["boxes"]`, the prior CSAC already takes), so no motion is spent on static pixels.
     `rigid_boxes` (default False; a departure when True): one translation per box, `rigid_box_field` of the
     network's field and motion mask (Insta-DM's per-object rigid motion; zero outside the boxes too);
-    `mask_peak` (default False; a departure) divides each box's mask by its peak (`rigid_box_field`);
     `box_search` (default False; a departure) finds each box's motion along the optical axis by a search
     in the forward pass (`box_search.search_z`).
     """
@@ -316,7 +310,6 @@ class DacsacModel(nn.Module):
         inverse_consistent_ego: bool = True,
         residual_in_boxes: bool = False,
         rigid_boxes: bool = False,
-        mask_peak: bool = False,
         box_search: bool = False,
     ) -> None:
         super().__init__()
@@ -334,7 +327,6 @@ class DacsacModel(nn.Module):
         self.inverse_consistent_ego = inverse_consistent_ego
         self.residual_in_boxes = residual_in_boxes
         self.rigid_boxes = rigid_boxes
-        self.mask_peak = mask_peak
         self.box_search = box_search
 
     def forward(
@@ -491,7 +483,7 @@ class DacsacModel(nn.Module):
                 I1, D1, T_21, K, keep = search
                 refine = lambda v, px, own: torch.cat(  # noqa: E731
                     [v[:, :2], search_z(v, px, own, I1, D1, I2, D2, T_21, K, keep)[:, None]], dim=1)
-            return rigid_box_field(field, mask, boxes, peak=self.mask_peak, refine=refine), maps
+            return rigid_box_field(field, mask, boxes, refine=refine), maps
         residual, maps = self.motion_net.residual(ego_image, ego_depth, I2, D2, with_attention=True)
         if self.residual_in_boxes:
             residual = residual * boxes_to_mask(boxes, H, W)

@@ -101,7 +101,7 @@ def test_every_loss_and_model_option_is_reachable_and_fingerprinted():
         "loss.gammas=[1, 0]", "loss.photometric_blur=[2, 4]", "loss.motion_normalization=translation",
         "loss.csac_relative_floor=0.1", "loss.csac_hypotheses=null", "loss.auto_mask=true", "loss.tau=0.5",
         "model.splat_upscale=1", "model.height_prior=1.6", "train.oracle=[depth, pose]", "model.rigid_boxes=true",
-        "model.mask_peak=true", "model.box_search=true", "model.mask_bias=2.0", "loss.min_source=true",
+        "model.box_search=true",
     ])
     assert changed.loss.gammas == [1.0, 0.0] and changed.loss.photometric_blur == [2.0, 4.0]
     assert changed.loss.csac_hypotheses is None and changed.model.splat_upscale == 1
@@ -112,7 +112,7 @@ def test_every_loss_and_model_option_is_reachable_and_fingerprinted():
 
     model = build_model(changed)
     assert model.splat_upscale == 1 and float(model.height_prior) == pytest.approx(1.6) and model.rigid_boxes
-    assert model.mask_peak and model.box_search and model.motion_net.mask_bias == 2.0 and changed.loss.min_source
+    assert model.box_search
 
 
 def test_errors_name_the_file_or_the_override(tmp_path):

@@ -15,7 +15,6 @@ from dacsac_lite.losses import (
     geometric_loss,
     height_prior_loss,
     masked_mean,
-    min_source_mask,
     motion_consistency_loss,
     motion_edge_weights,
     motion_regularization_loss,
@@ -407,17 +406,3 @@ def test_normalize_motion_divides_by_the_rms_of_the_total_translation():
     total[0, 2] = 2.0  # every pixel moves 2 along z: RMS norm sqrt(3 * mean t^2) = sqrt(3 * 4 / 3) = 2
     assert torch.allclose(normalize_motion(residual, total), residual / 2.0, atol=1e-6)
     assert normalize_motion(residual, total.requires_grad_()).grad_fn is None  # the normaliser is detached
-
-
-def test_min_source_mask_picks_the_cheapest_pair_of_each_target_by_hand():
-    """Pairs (0,1), (2,1), (1,0), batch 1, 1 x 2 pixels: targets 1, 1, 0; ties keep both; a lone pair keeps all."""
-    cost = torch.tensor([[0.3, 0.5], [0.4, 0.5], [9.0, float("inf")]]).view(3, 1, 1, 2)
-    keep = min_source_mask(cost, [1, 1, 0])
-    assert keep.view(3, 2).tolist() == [[True, True], [False, True], [True, True]]
-    batched = torch.tensor([[0.3], [0.1], [0.2], [0.5]]).view(4, 1, 1, 1)  # 2 pairs x batch 2: image 0 0.3 / 0.2
-    assert min_source_mask(batched, [1, 1]).flatten().tolist() == [False, True, True, False]
-    with pytest.raises(ValueError, match="multiple"):
-        min_source_mask(torch.zeros(3, 1, 1, 2), [1, 1])
-    with pytest.raises(ValueError, match="NaN"):
-        min_source_mask(torch.full((2, 1, 1, 2), float("nan")), [1, 1])
-

@@ -8,7 +8,7 @@ import torch
 
 from dacsac_lite.csac import csac_loss
 from dacsac_lite.data.synthetic import render_sequence
-from dacsac_lite.losses import blur, geometric_loss, motion_sparsity_loss, normalize_motion, photometric_error, photometric_loss, sample_at
+from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_error, photometric_loss, sample_at
 from dacsac_lite.objective import LossOptions, objective, objective_profile, photometric_evidence, ramped_weights
 from dacsac_lite.pipeline import DacsacModel, gt_residual_overrides
 
@@ -66,34 +66,6 @@ def test_the_auto_mask_uses_the_ssim_window_of_l_p(street):
     _, terms = objective(out, batch, {"p": 1.0}, LossOptions(auto_mask=True, ssim_window=7))
     by_hand = photometric_loss(target, pair.warped_image, masked(7), pair.inconsistency, None, gammas, 7)
     assert torch.allclose(terms["p"], by_hand, atol=1e-6)
-
-def test_min_source_counts_each_target_pixel_in_its_cheapest_pair():
-    """loss.min_source: two pairs with target 1; per pixel only the pair of lower p-error + lambda_g D_diff counts."""
-    seq = render_sequence(3, 48, 160, seed=3)
-    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
-    torch.manual_seed(0)
-    with torch.no_grad():
-        out = DacsacModel(preset="lite")(batch, overrides={"depth": seq.depth[None], "pose": seq.cam_to_world[None]},
-                                         pairs=[(0, 1), (2, 1)])
-    a, b = out.pair(0, 1), out.pair(2, 1)
-    target = batch["images"][:, 1]
-
-    def cost(pair):
-        c = photometric_error(target, pair.warped_image) + 0.5 * pair.inconsistency
-        return torch.where(pair.valid & pair.ego_valid, c, torch.full_like(c, float("inf")))
-
-    keep_a = a.valid & a.ego_valid & (cost(a) <= cost(b))
-    keep_b = b.valid & b.ego_valid & (cost(b) <= cost(a))
-    assert 0.2 < keep_a.float().mean() < 0.8 and not (keep_a & keep_b & (cost(a) < cost(b))).any()
-    _, terms = objective(out, batch, {"p": 1.0, "g": 0.5}, LossOptions(min_source=True))
-    cat = lambda x, y: torch.cat([x, y])  # noqa: E731
-    p = photometric_loss(cat(target, target), cat(a.warped_image, b.warped_image), cat(keep_a, keep_b),
-                         cat(a.inconsistency, b.inconsistency), None)
-    g = geometric_loss(cat(a.computed_depth, b.computed_depth), cat(a.projected_depth, b.projected_depth), cat(keep_a, keep_b))
-    assert torch.allclose(terms["p"], p, atol=1e-6) and torch.allclose(terms["g"], 0.5 * g, atol=1e-6)
-    _, plain = objective(out, batch, {"p": 1.0, "g": 0.5})
-    assert plain["p"] > terms["p"]  # the per-pixel minimum of two errors is below their mean
-
 
 def test_translation_normalisation_of_the_sparsity_term(street):
     batch, out = street

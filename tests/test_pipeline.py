@@ -419,9 +419,6 @@ def test_rigid_box_field_by_hand():
     assert out[0, 0, 0, 0] == pytest.approx(14 / 3) and out[0, 0, 1, 1] == pytest.approx(7 / 3)
     assert out[0, 0, 0, 1] == 0 and out[0, 0, 1, 0] == 0  # weight 0: they do not move
     assert torch.allclose(out[0, 2, :, 3:6], torch.full((3, 3), 0.25)) and out[0, 1].abs().max() == 0
-    peak = rigid_box_field(field, weight, boxes, peak=True)  # model.mask_peak: each box's mask / its largest value
-    assert peak[0, 0, 0, 0] == pytest.approx(14 / 3) and peak[0, 0, 1, 1] == pytest.approx(7 / 3)  # A's peak is 1
-    assert torch.allclose(peak[0, 2, :, 3:6], torch.ones(3, 3))  # B's 0.25 everywhere becomes 1: v moves it whole
 
 
 def test_rigid_box_field_overlap_gradient_and_no_boxes():

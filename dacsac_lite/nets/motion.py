@@ -173,8 +173,7 @@ class MotionNet(nn.Module):
     towers (Gordon et al.: `max(4, feature channels)`; wider lets the fine blocks draw sharp object edges).
     `motion_mask` (a departure, `model.motion_mask`; off: the paper's O_psi): the decoder refines a fourth
     channel, a mask logit m, and the field is `field * sigmoid(m)` (Dynamo-Depth's motion mask): where the
-    object ends is then one sigmoid's edge instead of a 3-vector falling to zero. `mask_bias` is added to the
-    logit (`model.mask_bias`; 0: the mask starts near 0.5, 2: near 0.88).
+    object ends is then one sigmoid's edge instead of a 3-vector falling to zero.
     `ego_vector` and `residual` with `with_attention=True` also return the DAM maps of their call (no state is
     kept between calls).
     """
@@ -188,7 +187,6 @@ class MotionNet(nn.Module):
         residual_scale: float = OUTPUT_SCALE,
         refine_channels: int = REFINE_MIN_CHANNELS,
         motion_mask: bool = False,
-        mask_bias: float = 0.0,
     ) -> None:
         super().__init__()
         if not residual_scale > 0:
@@ -214,7 +212,6 @@ class MotionNet(nn.Module):
         )
         self.ego_decoder = EgoDecoder(channels[-1], mult)
         self.motion_mask = bool(motion_mask)
-        self.mask_bias = float(mask_bias)
         self.residual_decoder = ResidualDecoder(8, channels, refine_channels, 4 if self.motion_mask else 3)
 
     def encode(self, x: torch.Tensor, mode: str) -> tuple[list[torch.Tensor], AttentionMaps]:
@@ -273,4 +270,4 @@ class MotionNet(nn.Module):
         features, maps = self.encode(x, "res")
         raw = self.residual_decoder(features)
         field = raw[:, :3] * (self.residual_scale * d_mean.view(-1, 1, 1, 1))
-        return field, (torch.sigmoid(raw[:, 3:] + self.mask_bias) if self.motion_mask else None), maps
+        return field, (torch.sigmoid(raw[:, 3:]) if self.motion_mask else None), maps

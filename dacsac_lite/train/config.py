@@ -62,9 +62,7 @@ class ModelConfig:
     inconsistency_threshold: float = INCONSISTENCY_THRESHOLD  # D_diff below which a pixel is consistent (L_mc's mask)
     residual_in_boxes: bool = False  # residual field zero outside the detection boxes (a departure; paper: dense)
     rigid_boxes: bool = False  # one translation per box x the motion mask (`pipeline.rigid_box_field`; a departure)
-    mask_peak: bool = False  # rigid_boxes: each box's mask divided by its peak (`rigid_box_field`; a departure)
     box_search: bool = False  # rigid_boxes: each box's v_z found by a search in the forward pass (`box_search`; a departure)
-    mask_bias: float = 0.0  # added to the motion mask's logit (`nets.motion`; 0 = the mask starts at 0.5)
 
 
 @dataclass
@@ -318,11 +316,10 @@ def flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 LEGACY_DEFAULTS: dict[str, Any] = {
     "model.residual_scale": 0.01, "model.refine_channels": 4, "model.motion_mask": False, "model.height_prior": 1.5,
     "model.learn_height_prior": True, "model.splat_upscale": 2, "model.inconsistency_threshold": 0.1, "model.residual_in_boxes": False,
-    "model.rigid_boxes": False, "model.mask_peak": False, "model.mask_bias": 0.0, "model.box_search": False, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
+    "model.rigid_boxes": False, "model.box_search": False, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
-    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.ramp_steps": {}, "loss.min_source": False,
-    "train.oracle": [],
+    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.ramp_steps": {}, "train.oracle": [],
 }
 
 
@@ -334,7 +331,7 @@ def _digest(flat: dict[str, Any]) -> str:
 NOT_ARCHITECTURE = frozenset(
     {"model.imagenet_weights", "model.height_prior", "model.learn_height_prior", "model.splat_upscale",
      "model.inconsistency_threshold", "model.residual_in_boxes", "model.rigid_boxes",
-     "model.mask_peak", "model.mask_bias", "model.box_search"}
+     "model.box_search"}
 )  # model fields that do not change which weights a model has
 
 

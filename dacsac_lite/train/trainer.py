@@ -96,12 +96,12 @@ def build_model(cfg: Config) -> DacsacModel:
     depth = DepthNet(preset=m.preset, pretrained=m.imagenet_weights)
     motion = MotionNet(preset=m.preset, dam_position=m.dam_position, shared_encoder=m.shared_encoder,
                        pretrained=m.imagenet_weights, residual_scale=m.residual_scale,
-                       refine_channels=m.refine_channels, motion_mask=m.motion_mask, mask_bias=m.mask_bias)
+                       refine_channels=m.refine_channels, motion_mask=m.motion_mask)
     return DacsacModel(
         depth, motion, preset=m.preset, height_prior=m.height_prior, learn_height_prior=m.learn_height_prior,
         splat_upscale=m.splat_upscale, inconsistency_threshold=m.inconsistency_threshold,
         inverse_consistent_ego=m.inverse_consistent_ego, residual_in_boxes=m.residual_in_boxes,
-        rigid_boxes=m.rigid_boxes, mask_peak=m.mask_peak, box_search=m.box_search,
+        rigid_boxes=m.rigid_boxes, box_search=m.box_search,
     )
 
 
