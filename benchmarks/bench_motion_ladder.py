@@ -371,6 +371,38 @@ weights): the approaching cars over 150 px carry a box vector of 0.99 m (truth 1
 on the car is 0.36, so they move 0.30 m; the receding cars' mask is 0.94. Under 150 px both fail: mask 0.26, vector
 0.47 m pointing back. With the search the mask on those rises to 0.67 and their |T_res| stays at 0.19 m.
 
+Searching instead of descending (`model.box_search`, kept as an option, off by default): the same search in the
+forward pass. Each rigid box's v_z is the cheapest of the 13 values under |I2 - I_hat|_1 + 100 x D_diff of the
+final warp on the pixels the box owns (100: the recipe's lambda_g 30 over lambda_p gamma1 0.3), in training and
+at inference (validation runs it too); v_x, v_y and the mask are the network's and learn by descent, v_z has no
+gradient. A step costs about 1.4 x. Tried beside it on the baseline and removed: `model.mask_peak` (each box's
+mask divided by its largest value, so that the mask cannot shorten a car) 0.75 0.58 0.37 at step 400 (stopped;
+the baseline there 0.62 0.78 0.36), `loss.min_source` (L_p and L_g count each target pixel only in its cheaper
+pair, Monodepth2's minimum reprojection, against the road beside an approaching car that the next frame hides)
+0.75 0.58 0.33 at step 300 (stopped; baseline 0.66 0.76 0.34). A probe of the baseline found the mask on that
+road no higher where the next frame hides it (0.44) than where it does not (0.42).
+
+    rung 1, R phase 2 + rigid_boxes + motion_mask      step 0           200              400              600
+    + model.box_search (n1_p2_600_rigid_bsearch_s0)    0.58 0.92 0.56   0.31 0.91 0.56   0.30 0.92 0.55   0.28 0.92 0.61
+      seed 1 (n1_p2_600_rigid_bsearch_s1)              0.58 0.93 0.57   0.27 0.92 0.58   0.36 0.89 0.50   0.35 0.91 0.58
+      300 steps, then 300 of phase 3 (lambda_mr 0.2,   phase 3 +100: 0.27 0.92 0.57, +300: 0.27 0.92 0.58
+        mp 0.17, g 30; n1_bs300_p3_300)
+
+    --diagnose at step 600, seeds 0 / 1              approaching          receding             cars under 50 px
+                                                     IoU   cos   length   IoU   cos   length   IoU   length
+    baseline (n1_p2_600_rigid_own, ..._seed1)        0.14 -0.98  0.18     0.74  1.00  0.79
+                                                     0.11 -0.98  0.19     0.72  1.00  0.93
+    + model.box_search                               0.46  0.99  0.59     0.79  1.00  0.80     0.26  0.29
+                                                     0.38  0.99  0.35     0.82  1.00  0.78     0.13  0.22
+
+Step 0 is the search alone on the untrained network (x = y near 0, mask near 0.5): with the true depth, D_diff
+reads a box's motion along the optical axis directly, and the EPE ratio is 0.58 before any step. Training then
+halves the EPE ratio within 50 steps (x, y) and leaves the IoU near the box's (0.50-0.61 over the two runs,
+moving by up to 0.10 from one validation to the next): at step 150 the mask is 0.83 on the car and 0.83 on the rest of its box, and by step
+600 it is sharper on the big cars (receding IoU 0.79-0.82, their box 0.65), not on the far ones (under 50 px:
+0.13-0.26). The rung-1 target (EPE ratio <= 0.5, cosine >= 0.8, IoU >= 0.6 in 600 steps) holds for seed 0 at step
+600 (0.28 0.92 0.61) and for seed 1 on the EPE ratio and cosine (0.35 0.91) but not the IoU (0.58).
+
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
     rung 2 (true pose), R: phase 1 leaves the depth at the constant solution (AbsRel 0.584, a constant's
