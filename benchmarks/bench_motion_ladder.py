@@ -21,6 +21,7 @@ phase 2 (no L_mr) then `--steps` of phase 3, as the paper's scheme orders them. 
     python benchmarks/bench_motion_ladder.py --rung 1 --steps 0 --phase2-steps 600 --name paper_p2
     python benchmarks/bench_motion_ladder.py --rung 1 --recipe --phase2-steps 400 --steps 200 --name recipe
     python benchmarks/bench_motion_ladder.py --rung 3 --phase2-steps 100 --steps 50 --name demo   # demo schedule
+    python benchmarks/bench_motion_ladder.py --rung 1 --recipe --steps 0 --phase2-steps 600 --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --name n1_p2_600_rigid_bsearch_s0
     python benchmarks/bench_motion_ladder.py --profile [--recipe]                        # no training
     python benchmarks/bench_motion_ladder.py --recipe --diagnose runs/ladder/NAME/last.pt  # where the IoU is lost
     python benchmarks/bench_motion_ladder.py --recipe --spread                           # a car's vector on its box?
@@ -401,7 +402,27 @@ halves the EPE ratio within 50 steps (x, y) and leaves the IoU near the box's (0
 moving by up to 0.10 from one validation to the next): at step 150 the mask is 0.83 on the car and 0.83 on the rest of its box, and by step
 600 it is sharper on the big cars (receding IoU 0.79-0.82, their box 0.65), not on the far ones (under 50 px:
 0.13-0.26). The rung-1 target (EPE ratio <= 0.5, cosine >= 0.8, IoU >= 0.6 in 600 steps) holds for seed 0 at step
-600 (0.28 0.92 0.61) and for seed 1 on the EPE ratio and cosine (0.35 0.91) but not the IoU (0.58).
+600 (0.28 0.92 0.61), for seeds 1 and 2 on the EPE ratio and cosine (0.35 0.91, 0.28 0.93) but not the IoU
+(0.58, 0.59; seed 2 n1_p2_600_rigid_bsearch_s2 was at 0.61-0.62 at steps 500-550).
+
+    rung 3, the demo's schedule (250 + 100 + 50), R + rigid_boxes + motion_mask + box_search    end of phase 2    after phase 3
+    seed 0, the paper's phase-3 weights (n3_demo_rigid_bsearch; Otsu 0.33, true field 0.65)   0.74 0.61 0.47    0.95 0.60 0.05
+    seed 1, lambda_mp 0.17 in phase 3 (n3_demo_rigid_bsearch_mp017_s1; Otsu 0.34-0.37)        0.87 0.34 0.32    0.81 0.57 0.15
+    without box_search (n3_demo_rigid_mask, above; Otsu 0.31)                                  1.00 -0.04 0.04   1.02 -0.26 0.34
+    50 steps of phase 3 from seed 0's phase-2 weights (--init .../phase2.pt --set train.phases=[3]):
+      lambda_mp 0.17 (static ratio 0.74)  0.80 0.59 0.24     lambda_mr 0           1.00 0.48 0.00
+      lambda_mp 0.17, lambda_mr 0         0.98 0.52 0.04     lambda_mp 0.17, g 30  1.04 -0.02 0.37
+      lambda_mp 0.17, mr_gate photometric 1.00 0.02 0.00 (seed 1's weights: 1.00 0.04 0.00)
+      50 more steps of phase 2 instead    0.82 0.52 0.24
+
+With a learned depth (AbsRel 0.26-0.29 after phase 1, 0.65-0.78 on the cars' pixels) the search reads the cars'
+motion along the optical axis less well, and the field that phase 2 leaves (EPE ratio 0.74-0.87, the first below
+1.0 at rung 3) is not stable: 50 more steps of phase 2 take seed 0 from 0.74 / 0.47 to 0.82 / 0.24. Phase 3 undoes
+it in every variant tried: without lambda_mr the field falls to zero (EPE ratio 0.98-1.00, IoU 0.00-0.04, with
+lambda_mp 1.0 or 0.17), with lambda_g 30 (which trains the depth too in phase 3) it turns (cosine -0.02), and
+with Eq. 5 on, the parked cars' boxes move (static ratio 0.74, against 0.05 without lambda_mr). The rung-3
+target (EPE ratio <= 0.8 and IoU above the Otsu foreground's in the demo's budget) holds for seed 0 at the end of
+phase 2 (0.74, 0.47 against 0.33), not after phase 3 in any run.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 
