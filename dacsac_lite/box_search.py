@@ -1,11 +1,10 @@
 """Box search (a departure, `model.box_search`): each rigid box's motion along the optical axis found by trying it.
 
 With `model.rigid_boxes` every detection box moves by one translation v_k (`pipeline.rigid_box_field`). A far
-car's v_z is what descent does not find: a translation t at depth Z moves its pixels ~ f t / Z, the box has
-~ 1 / Z^2 pixels, and where the warp of a small car misses it in the source frame the depth behind it (L_g's
-D_diff) pulls the car away from the camera. On the ladder's validation streets the far cars that drive towards
-the camera end up moving away with it (benchmarks/bench_motion_ladder.py, "Telling a far car which way it
-moves"). A search needs no gradient: keep the network's v_x and v_y, try `SEARCH_STEPS` values of v_z on the
+car's v_z is what descent does not find: a translation t at depth Z moves its pixels ~ f t / Z and the box has
+~ 1 / Z^2 pixels. On the ladder's validation streets descent makes the far cars that drive towards the camera
+move away from it, as the nearer traffic does (median cosine -0.98; benchmarks/bench_motion_ladder.py,
+"Telling a far car which way it moves"). A search needs no gradient: keep the network's v_x and v_y, try `SEARCH_STEPS` values of v_z on the
 pixels box k owns, and keep the one whose final warp costs least,
 
     cost_k(z) = mean over the box's kept pixels of  |I2 - I_hat(z)|_1 + GEOMETRIC_WEIGHT x D_diff(z),

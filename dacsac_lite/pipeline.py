@@ -230,9 +230,9 @@ def rigid_box_field(
     `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): each box pixel belongs to one box, the
     largest box over it (the nearer object occludes the farther, smaller one); box k's translation is the
     weighted mean `v_k = sum_p w_p f_p / sum_p w_p` of the field over the pixels it owns, and each of them moves
-    by `w_p v_k`; pixels outside every box do not move. `refine(v [K,3], px, own) -> [K,3]`
-    replaces the box vectors before they are spread (`model.box_search`; px: `box_pixels`, own: `owned_rows`). `boxes`: B tensors [N,4] (DESIGN §2), clipped as in CSAC (a box outside
-    the image moves nothing). NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
+    by `w_p v_k`; pixels outside every box do not move. `refine(v [K,3], px, own) -> [K,3]` replaces the box
+    vectors before they are spread (`model.box_search`; px: `box_pixels`, own: `owned_rows`). `boxes`: B tensors
+    [N,4] (DESIGN §2), clipped as in CSAC (a box outside the image moves nothing). NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
 
     >>> field = torch.zeros(1, 3, 2, 4)
     >>> field[0, 2, :, 1] = 1.0  # a box over columns 0-1: its mean motion along z is 0.5
@@ -315,6 +315,8 @@ class DacsacModel(nn.Module):
         super().__init__()
         if not height_prior > 0:
             raise ValueError(f"height_prior must be positive, got {height_prior}")
+        if box_search and not rigid_boxes:
+            raise ValueError("box_search searches one vector per box: it needs rigid_boxes=True")
         self.depth_net = depth_net if depth_net is not None else DepthNet(preset=preset)
         self.motion_net = motion_net if motion_net is not None else MotionNet(preset=preset)
         prior = torch.tensor(float(height_prior))
