@@ -388,6 +388,8 @@ road no higher where the next frame hides it (0.44) than where it does not (0.42
       seed 1 (n1_p2_600_rigid_bsearch_s1)              0.58 0.93 0.57   0.27 0.92 0.58   0.36 0.89 0.50   0.35 0.91 0.58
       300 steps, then 300 of phase 3 (lambda_mr 0.2,   phase 3 +100: 0.27 0.92 0.57, +300: 0.27 0.92 0.58
         mp 0.17, g 30; n1_bs300_p3_300)
+      ... with loss.mr_gate photometric               phase 3 +100: 0.33 0.94 0.53, +300: 0.31 0.94 0.56
+        (n1_bs300_p3_300_gate)
 
     --diagnose at step 600, seeds 0 / 1              approaching          receding             cars under 50 px
                                                      IoU   cos   length   IoU   cos   length   IoU   length
