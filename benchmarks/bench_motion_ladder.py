@@ -390,6 +390,8 @@ road no higher where the next frame hides it (0.44) than where it does not (0.42
         mp 0.17, g 30; n1_bs300_p3_300)
       ... with loss.mr_gate photometric               phase 3 +100: 0.33 0.94 0.53, +300: 0.31 0.94 0.56
         (n1_bs300_p3_300_gate)
+      + lambda_mp 0.5 in phase 2 (stopped at 250;      0.32 0.93 0.57 at step 250, 0.31 0.92 0.57 at 200
+        n1_p2_600_rigid_bsearch_mp05)
 
     --diagnose at step 600, seeds 0 / 1              approaching          receding             cars under 50 px
                                                      IoU   cos   length   IoU   cos   length   IoU   length
