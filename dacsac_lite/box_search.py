@@ -4,8 +4,8 @@ With `model.rigid_boxes` every detection box moves by one translation v_k (`pipe
 car's v_z is what descent does not find: a translation t at depth Z moves its pixels ~ f t / Z and the box has
 ~ 1 / Z^2 pixels. On the ladder's validation streets descent makes the far cars that drive towards the camera
 move away from it, as the nearer traffic does (median cosine -0.98; benchmarks/bench_motion_ladder.py,
-"Telling a far car which way it moves"). A search needs no gradient: keep the network's v_x and v_y, try `SEARCH_STEPS` values of v_z on the
-pixels box k owns, and keep the one whose final warp costs least,
+"Telling a far car which way it moves"). A search needs no gradient: keep the network's v_x and v_y, try
+`SEARCH_STEPS` values of v_z on the pixels box k owns, and keep the one whose final warp costs least,
 
     cost_k(z) = mean over the box's kept pixels of  |I2 - I_hat(z)|_1 + GEOMETRIC_WEIGHT x D_diff(z),
 
@@ -21,6 +21,7 @@ import torch
 from dacsac_lite.csac_kernels import BoxPixels
 from dacsac_lite.geometry import inverse_warp
 from dacsac_lite.losses import geometric_inconsistency
+from dacsac_lite.shapes import check_shape
 
 SEARCH_STEPS = torch.linspace(-3.0, 3.0, 13)  # candidate v_z, in units of the batch's mean camera translation length
 GEOMETRIC_WEIGHT = 100.0  # D_diff against the L1 error: the ladder recipe's lambda_g 30 / (lambda_p 1 x gamma1 0.3)
@@ -51,8 +52,13 @@ def search_z(
 
     vectors [K,3] (the boxes of `px`, in its order); own [P] (`owned_rows`); I1, I2 [N,3,H,W]; D1, D2
     [N,1,H,W]; T_2_to_1 [N,4,4]; K [N,3,3]; keep [N,1,H,W] bool (pixels the stage-1 warp reached). A box
-    with no kept pixel keeps its own v_z.
+    with no kept pixel keeps its own v_z. Wrong shapes raise ValueError (the poses and K: `inverse_warp`).
     """
+    dims = check_shape(I2, "N,3,H,W", "I2")
+    check_shape(I1, "N,3,H,W", "I1", dims)
+    for name, x in (("D1", D1), ("D2", D2), ("keep", keep)):
+        check_shape(x, "N,1,H,W", name, dims)
+    check_shape(vectors, "K,3", "vectors", {"K": len(px.count)})
     N, _, H, W = I2.shape
     J, rows = len(SEARCH_STEPS), px.pixel[own]
     owner = torch.full((N * H * W,), -1, dtype=torch.long, device=I2.device)

@@ -232,7 +232,8 @@ def rigid_box_field(
     weighted mean `v_k = sum_p w_p f_p / sum_p w_p` of the field over the pixels it owns, and each of them moves
     by `w_p v_k`; pixels outside every box do not move. `refine(v [K,3], px, own) -> [K,3]` replaces the box
     vectors before they are spread (`model.box_search`; px: `box_pixels`, own: `owned_rows`). `boxes`: B tensors
-    [N,4] (DESIGN §2), clipped as in CSAC (a box outside the image moves nothing). NaN or inf in `field` or `weight` raises ValueError (when `check_values()`).
+    [N,4] (DESIGN §2), clipped as in CSAC (a box outside the image moves nothing). NaN or inf in `field` or
+    `weight` raises ValueError (when `check_values()`).
 
     >>> field = torch.zeros(1, 3, 2, 4)
     >>> field[0, 2, :, 1] = 1.0  # a box over columns 0-1: its mean motion along z is 0.5

@@ -65,6 +65,10 @@ def test_the_depth_inconsistency_alone_finds_z_on_a_flat_image():
     assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, keep).tolist() == pytest.approx([0.5])
     nothing_kept = torch.zeros_like(keep)  # no pixel to judge by: the box keeps its own v_z
     assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, nothing_kept).tolist() == [-2.0]
+    with pytest.raises(ValueError, match="vectors"):  # one vector per box of px
+        search_z(torch.zeros(2, 3), px, own, I1, D1, I2, D2, T, K, keep)
+    with pytest.raises(ValueError, match="D1"):
+        search_z(vectors, px, own, I1, D1[..., :-1], I2, D2, T, K, keep)
 
 
 def test_box_search_needs_rigid_boxes():
