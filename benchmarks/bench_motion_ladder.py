@@ -22,6 +22,8 @@ phase 2 (no L_mr) then `--steps` of phase 3, as the paper's scheme orders them. 
     python benchmarks/bench_motion_ladder.py --rung 1 --recipe --phase2-steps 400 --steps 200 --name recipe
     python benchmarks/bench_motion_ladder.py --rung 3 --phase2-steps 100 --steps 50 --name demo   # demo schedule
     python benchmarks/bench_motion_ladder.py --rung 1 --recipe --steps 0 --phase2-steps 600 --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --name n1_p2_600_rigid_bsearch_s0
+    python benchmarks/bench_motion_ladder.py --rung 1 --recipe --steps 0 --phase2-steps 600 --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --set model.box_owner=depth --set model.search_mask=true --name n1_bs_smaskd_s0
+    python benchmarks/bench_motion_ladder.py --rung 3 --recipe --phase2-steps 100 --steps 50 --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --set model.box_owner=depth --set model.search_mask=true --name n3_demo_smaskd_s0
     python benchmarks/bench_motion_ladder.py --profile [--recipe]                        # no training
     python benchmarks/bench_motion_ladder.py --recipe --diagnose runs/ladder/NAME/last.pt  # where the IoU is lost
     python benchmarks/bench_motion_ladder.py --recipe --spread                           # a car's vector on its box?
@@ -427,6 +429,55 @@ lambda_mp 1.0 or 0.17), with lambda_g 30 (which trains the depth too in phase 3)
 with Eq. 5 on, the parked cars' boxes move (static ratio 0.74, against 0.05 without lambda_mr). The rung-3
 target (EPE ratio <= 0.8 and IoU above the Otsu foreground's in the demo's budget) holds for seed 0 at the end of
 phase 2 (0.74, 0.47 against 0.33), not after phase 3 in any run.
+
+The mask from the search (`model.search_mask`, with `model.box_owner` depth; both options, off by default). A
+probe of n1_p2_600_rigid_bsearch_s0's weights at inference (runs of the validation streets, nothing trained) put
+the lost IoU in the mask, not the vectors: the network's box vectors times the *true* moving mask score 0.78
+(the network's own mask 0.61, CSAC on the true field 0.80). Two things stood between. (1) Where boxes overlap,
+the largest box owns a pixel: 21 % of the visible pixels of the cars under 150 pixels belong to a nearer car's
+box and move with it. `model.box_owner` depth gives a shared pixel to the box whose Otsu-foreground mean log
+depth is nearest its own (`csac_kernels.owned_rows`): with the true mask 0.78 -> 0.83. (2) Eq. 4 counts a
+vector as an inlier only within ~7 % of the hypothesis on every axis (the sum of three relative errors under
+0.2), so a soft mask that varies by more than that inside a car splits it: the network's mask (0.83 on the car
+and 0.83 on the rest of its box) scores below the box (0.61 against 0.62). `model.search_mask` makes
+the mask 0 or 1 from the search's own costs: a box pixel is a seed where the cheapest of the 13 candidate warps
+costs at least `SEARCH_MARGIN` (0.3, in the search's cost: the L1 error plus 100 x D_diff) less than the warp
+with no object motion (one more warp), and every pixel of the box joins the seeds or the rest, whichever has the
+nearer mean log depth (`box_search.depth_groups`: Assumption 1 seeded by the warp; a textureless car body shows
+its motion nowhere). Probe, inference only (EPE ratio / cosine / IoU): the seeds alone at margin 0 / 0.1 / 0.2 /
+0.3 / 0.5: IoU 0.66 / 0.69 / 0.71 / 0.71 / 0.71 but cosine 0.80 / 0.79 / 0.78 / 0.78 / 0.77 (the seeds miss 10 %
+of the car pixels, which then do not move); with the depth groups at margin 0.1 / 0.3 / 0.5 / 1.0 / 2.0:
+0.26 0.88 0.65 / 0.26 0.88 0.67 / 0.26 0.88 0.67 / 0.26 0.88 0.66 / 0.32 0.81 0.61; seeds from the box's chosen
+vector instead of the cheapest candidate: 0.32 0.82 0.65; the seeds of the depth groups kept off depth edges
+(3 x 3 log-depth range >= 0.1): 0.27 0.87 0.70. The network's mask multiplied by the seeds: IoU 0.62 (soft again).
+
+    rung 1, R phase 2 + rigid_boxes + motion_mask + box_search       step 0           200              400              600
+    + model.box_owner depth (n1_bs_owndepth_s0; stopped at 350)      0.58 0.90 0.61   0.34 0.92 0.60   350: 0.34 0.95 0.62
+    + model.search_mask, seeds only (n1_bs_smask_s0; stopped)         0.40 0.74 0.68   100: 0.41 0.76 0.69
+    + model.search_mask with the depth groups (n1_bs_smaskd_s0)       0.26 0.89 0.65   0.26 0.90 0.65   0.26 0.91 0.65   0.27 0.89 0.65
+      seed 1 (n1_bs_smaskd_s1)                                        0.25 0.92 0.66   0.26 0.91 0.65   0.25 0.91 0.65   0.25 0.91 0.65
+
+Every validation of both runs lies within 0.25-0.35 / 0.81-0.92 / 0.64-0.66: the rung-1 target (EPE ratio <= 0.5,
+cosine >= 0.8, IoU >= 0.6 in 600 steps, box alone 0.62) holds from step 0 to 600. Step 0 is again the search
+alone (the network's x, y near 0); training changes little, because nothing but v_x and v_y is left for descent
+to learn. `--diagnose` at step 600 (seed 0): IoU 0.56 on the cars under 50 px (0.13-0.26 before), 0.59 on the
+approaching cars (0.38-0.46), 0.73 on the receding ones (0.79-0.82), length ratio 0.78 / 0.81 (0.35-0.59 /
+0.78-0.80), median cosine 0.99 / 1.00. Parked cars still move: in the probe 0.56 of their pixels carry motion
+(the network's mask: 0.996), a nearer parked car mostly along its outline, where the bilinear samples of D1 mix its depth with
+the background's and a candidate lowers D_diff.
+
+    rung 3, the demo's schedule, R + rigid_boxes + motion_mask + box_search     end of phase 2     after phase 3
+    + box_owner depth + search_mask, seed 0 (n3_smaskd_s0; Otsu 0.33-0.34)       0.87 0.41 0.50     0.78 0.48 0.52
+      seed 1 (n3_smaskd_s1; Otsu 0.34-0.38)                                      0.86 0.32 0.53     0.78 0.41 0.51
+
+(Both from the phase-1 weights of n3_demo_rigid_bsearch and n3_demo_rigid_bsearch_mp017_s1, `--init
+.../phase1.pt --set train.phases=[2,3]`: phase 1 runs no residual branch, so it is the same 250 steps.) With the
+mask the search's, phase 3 (the paper's phase-3 weights) no longer undoes the field: where L_mp shrank the
+network's mask to zero (EPE ratio 0.95-1.00 after phase 3 before), it now has only v_x and v_y to shrink, and
+the EPE ratio falls in phase 3 (0.86-0.87 -> 0.78). The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu
+foreground's) holds after phase 3 for both seeds, by 0.02 on the EPE ratio. The boxes of the parked cars move
+(static ratio 0.68, against 0.08 on rung 1): with a learned depth (AbsRel 0.26-0.29) the search's costs are
+noisier everywhere.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 

@@ -13,9 +13,10 @@
 # it the wrong way (EPE ratio 1.49 against a zero field's). Add it with
 #   --set loss.weights.phase2.mp=0.17 --set loss.weights.phase2.g=30 --set loss.csac_relative_floor=0.3
 #   --set model.residual_in_boxes=true
-# With one vector per box and its motion along the optical axis found by a search (add --set model.rigid_boxes=true
-# --set model.motion_mask=true --set model.box_search=true) rung 1 reaches an EPE ratio of 0.28-0.35 and a moving IoU
-# of 0.58-0.61 in 600 steps (three seeds); in the full pipeline phase 3 undoes the gain (bench_motion_ladder.py).
+# With one vector per box, its motion along the optical axis and its 0-or-1 mask found by a search (add
+# --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --set model.box_owner=depth
+# --set model.search_mask=true) rung 1 reaches an EPE ratio of 0.25-0.27 and a moving IoU of 0.65 in 600 steps, and
+# the full pipeline in the demo's schedule 0.78 and 0.51-0.52 (Otsu foreground 0.34-0.38; bench_motion_ladder.py).
 # Standalone (write the data first, at the same resolution so nothing is resized):
 #   dacsac-lite synth --out out/synthetic --sequences 6 --frames 20 --height 64 --width 208 --seed 1
 #   dacsac-lite train --config configs/synthetic.yaml

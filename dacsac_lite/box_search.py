@@ -12,9 +12,19 @@ move away from it, as the nearer traffic does (median cosine -0.98; benchmarks/b
 an L1 photometric error and the depth inconsistency of the warp (Eq. 2 with the box moved by (v_x, v_y, z),
 its mask ignored). The search runs in the forward pass, in training and at inference; v_z then carries no
 gradient, v_x, v_y and the mask learn as before.
+
+`model.search_mask` (a departure) also takes the mask from the search, 0 or 1 per pixel. The seed: a box pixel
+whose cheapest candidate warp costs at least `SEARCH_MARGIN` less than the warp with no object motion (a
+per-pixel test, Monodepth2's auto-mask with the box's motions as the alternatives). A textureless car body
+shows its motion nowhere, so the seed misses it; Assumption 1 fills it in: each pixel of the box joins the
+group, seed or rest, whose mean log depth is nearer its own (`depth_groups`). CSAC's inliers (Eq. 4) need a
+pixel's vector within about 7 % of the hypothesis on every axis, so a learned soft mask that varies by more
+than that inside a car splits it; a 0-or-1 mask does not.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import torch
 
@@ -25,6 +35,14 @@ from dacsac_lite.shapes import check_shape
 
 SEARCH_STEPS = torch.linspace(-3.0, 3.0, 13)  # candidate v_z, in units of the batch's mean camera translation length
 GEOMETRIC_WEIGHT = 100.0  # D_diff against the L1 error: the ladder recipe's lambda_g 30 / (lambda_p 1 x gamma1 0.3)
+SEARCH_MARGIN = 0.3  # model.search_mask: how much cheaper than no motion a pixel's best candidate must be to move
+
+
+class BoxSearch(NamedTuple):
+    """What `search_z` finds: each box's v_z and, for `model.search_mask`, which of its pixels move."""
+
+    z: torch.Tensor  # [K] the lowest-cost v_z of every box (depth units)
+    moving: torch.Tensor  # [Q] bool at the owned rows `px.pixel[own]`: the seed and its depth group (`depth_groups`)
 
 
 def ego_scale(T_2_to_1: torch.Tensor) -> torch.Tensor:
@@ -43,16 +61,39 @@ def candidate_fields(vectors: torch.Tensor, z: torch.Tensor, owner: torch.Tensor
     return fields.view(len(z), N, H, W, 3).permute(0, 1, 4, 2, 3).flatten(0, 1)
 
 
+def depth_groups(seed: torch.Tensor, depth: torch.Tensor, box: torch.Tensor, num_boxes: int) -> torch.Tensor:
+    """The seed and every pixel of its box nearer in log depth to the seed's mean than to the rest's -> bool [Q].
+
+    seed [Q] bool, depth [Q] (> 0), box [Q] (the box of each pixel, < num_boxes). A box without seed pixels
+    keeps none moving, a box of seed pixels only keeps all.
+
+    >>> depth_groups(torch.tensor([True, False, False, False]), torch.tensor([10.0, 11.0, 30.0, 32.0]),
+    ...              torch.zeros(4, dtype=torch.long), 1).tolist()
+    [True, True, False, False]
+    """
+    log_depth = depth.clamp_min(1e-6).log()
+    seed_f = seed.to(log_depth.dtype)
+
+    def box_mean(weight: torch.Tensor) -> torch.Tensor:  # [Q] -> [Q]: each pixel's box mean of log depth
+        total = log_depth.new_zeros(num_boxes).index_add(0, box, weight * log_depth)
+        return (total / log_depth.new_zeros(num_boxes).index_add(0, box, weight).clamp_min(1e-12))[box]
+
+    nearer = (log_depth - box_mean(seed_f)).abs() < (log_depth - box_mean(1 - seed_f)).abs()
+    has_seed = seed_f.new_zeros(num_boxes).index_add(0, box, seed_f)[box] > 0
+    return seed | (nearer & has_seed)
+
+
 @torch.no_grad()
 def search_z(
     vectors: torch.Tensor, px: BoxPixels, own: torch.Tensor, I1: torch.Tensor, D1: torch.Tensor, I2: torch.Tensor,
     D2: torch.Tensor, T_2_to_1: torch.Tensor, K: torch.Tensor, keep: torch.Tensor,
-) -> torch.Tensor:
-    """The lowest-cost v_z of every box (module docstring) -> [K] in depth units.
+) -> BoxSearch:
+    """The lowest-cost v_z of every box and the pixels that move (module docstring) -> `BoxSearch`.
 
     vectors [K,3] (the boxes of `px`, in its order); own [P] (`owned_rows`); I1, I2 [N,3,H,W]; D1, D2
     [N,1,H,W]; T_2_to_1 [N,4,4]; K [N,3,3]; keep [N,1,H,W] bool (pixels the stage-1 warp reached). A box
-    with no kept pixel keeps its own v_z. Wrong shapes raise ValueError (the poses and K: `inverse_warp`).
+    with no kept pixel keeps its own v_z; a pixel not kept does not move. The last of the J + 1 warps has no
+    object motion (the reference of `moving`). Wrong shapes raise ValueError (the poses and K: `inverse_warp`).
     """
     dims = check_shape(I2, "N,3,H,W", "I2")
     check_shape(I1, "N,3,H,W", "I1", dims)
@@ -64,17 +105,22 @@ def search_z(
     owner = torch.full((N * H * W,), -1, dtype=torch.long, device=I2.device)
     owner[rows] = px.box[own]
     z = SEARCH_STEPS.to(I2) * ego_scale(T_2_to_1)
-    warp = inverse_warp(I1.repeat(J, 1, 1, 1), D2.repeat(J, 1, 1, 1), T_2_to_1.repeat(J, 1, 1), K.repeat(J, 1, 1),
-                        residual=candidate_fields(vectors, z, owner, I2.shape), src_depth=D1.repeat(J, 1, 1, 1))
+    fields = torch.cat([candidate_fields(vectors, z, owner, I2.shape), I2.new_zeros(N, 3, H, W)])  # + no motion
+    warp = inverse_warp(I1.repeat(J + 1, 1, 1, 1), D2.repeat(J + 1, 1, 1, 1), T_2_to_1.repeat(J + 1, 1, 1),
+                        K.repeat(J + 1, 1, 1), residual=fields, src_depth=D1.repeat(J + 1, 1, 1, 1))
 
-    def at_rows(x: torch.Tensor) -> torch.Tensor:  # [J*N,C,H,W] -> [J,Q,C] at the owned box pixels
-        return x.view(J, N, x.shape[1], H * W).permute(0, 1, 3, 2).reshape(J, N * H * W, -1)[:, rows]
+    def at_rows(x: torch.Tensor) -> torch.Tensor:  # [(J+1)*N,C,H,W] -> [J+1,Q,C] at the owned box pixels
+        return x.view(J + 1, N, x.shape[1], H * W).permute(0, 1, 3, 2).reshape(J + 1, N * H * W, -1)[:, rows]
 
     target = I2.permute(0, 2, 3, 1).reshape(N * H * W, 3)[rows]  # [Q,3]
     inconsistency = geometric_inconsistency(warp.computed_depth, warp.projected_depth)
-    cost = (at_rows(warp.image) - target).abs().mean(-1) + GEOMETRIC_WEIGHT * at_rows(inconsistency)[..., 0]  # [J,Q]
-    kept = (at_rows(warp.valid)[..., 0] & keep.reshape(-1)[rows]).to(cost.dtype)
-    total = cost.new_zeros(J, len(vectors)).index_add(1, px.box[own], cost * kept)
+    cost = (at_rows(warp.image) - target).abs().mean(-1) + GEOMETRIC_WEIGHT * at_rows(inconsistency)[..., 0]  # [J+1,Q]
+    valid = at_rows(warp.valid)[..., 0] & keep.reshape(-1)[rows]  # [J+1,Q]
+    kept = valid[:J].to(cost.dtype)
+    total = cost.new_zeros(J, len(vectors)).index_add(1, px.box[own], cost[:J] * kept)
     count = cost.new_zeros(J, len(vectors)).index_add(1, px.box[own], kept)
     best = z[torch.where(count > 0, total / count.clamp_min(1), torch.full_like(total, float("inf"))).argmin(0)]
-    return torch.where((count > 0).all(0), best, vectors[:, 2])
+    cheapest = torch.where(valid[:J], cost[:J], torch.full_like(cost[:J], float("inf"))).amin(0)  # [Q]
+    seed = valid[J] & (cheapest <= cost[J] - SEARCH_MARGIN)
+    moving = depth_groups(seed, D2.reshape(-1)[rows], px.box[own], len(vectors))
+    return BoxSearch(torch.where((count > 0).all(0), best, vectors[:, 2]), moving)

@@ -171,14 +171,31 @@ def box_pixels(boxes: list[torch.Tensor], height: int, width: int, device: torch
     return BoxPixels(box_index, count, box, pixel)
 
 
-def owned_rows(px: BoxPixels, num_pixels: int) -> torch.Tensor:
+def owned_rows(px: BoxPixels, num_pixels: int, depth: torch.Tensor | None = None) -> torch.Tensor:
     """Which packed rows own their pixel -> bool [P]: a pixel in several boxes belongs to the largest of them
     (the nearer object occludes the farther, smaller one), between boxes of one size to the later one.
-    `num_pixels`: B*H*W, the length of the flat pixel index."""
+    `num_pixels`: B*H*W, the length of the flat pixel index. `depth` [P] (the rows' depths; `model.box_owner`
+    "depth"): a pixel belongs to the box whose foreground depth is nearest its own (`depth_distance`), the
+    size rule breaking ties."""
     K = len(px.count)
     key = px.count[px.box] * max(K, 1) + px.box
+    if depth is not None:
+        distance = depth_distance(depth, px)
+        nearest = distance.new_full((num_pixels,), float("inf")).scatter_reduce(0, px.pixel, distance, "amin")
+        key = torch.where(distance == nearest[px.pixel], key, -1)
     owner = torch.full((num_pixels,), -1, dtype=torch.long, device=px.pixel.device)
-    return key == owner.scatter_reduce(0, px.pixel, key, "amax")[px.pixel]
+    return (key >= 0) & (key == owner.scatter_reduce(0, px.pixel, key, "amax")[px.pixel])
+
+
+def depth_distance(depth: torch.Tensor, px: BoxPixels) -> torch.Tensor:
+    """|log d_p - mean log depth of its box's Otsu foreground| of every packed row: depth [P] (> 0) -> [P]."""
+    check_shape(depth, "P", "depth", {"P": len(px.pixel)})
+    log_depth = depth.detach().clamp_min(1e-6).log()
+    fg = otsu_foreground(depth.detach(), px).to(log_depth.dtype)
+    K = len(px.count)
+    total = log_depth.new_zeros(K).index_add(0, px.box, fg * log_depth)
+    mean = total / log_depth.new_zeros(K).index_add(0, px.box, fg).clamp_min(1)
+    return (log_depth - mean[px.box]).abs()
 
 
 def per_row(table: torch.Tensor, px: BoxPixels) -> torch.Tensor:

@@ -218,20 +218,23 @@ def inverse_consistent_poses(vectors: Mapping[Pair, torch.Tensor]) -> dict[Pair,
     return poses
 
 
+BOX_OWNERS = ("size", "depth")  # model.box_owner: the rule that gives a pixel in several boxes to one of them
 RIGID_EPS = 1e-8  # least mask weight of a box in `rigid_box_field`'s mean (a box whose mask is ~0 everywhere)
 
 
 def rigid_box_field(
     field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor],
-    refine: Callable[[torch.Tensor, BoxPixels, torch.Tensor], torch.Tensor] | None = None,
+    refine: Callable[[torch.Tensor, BoxPixels, torch.Tensor], tuple[torch.Tensor, torch.Tensor | None]] | None = None,
+    depth: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """One translation per detection box (Insta-DM's rigid object motion): field [B,3,H,W] -> [B,3,H,W].
 
     `weight` [B,1,H,W] in [0,1] (MotionNet's motion mask; None = 1): each box pixel belongs to one box, the
     largest box over it (the nearer object occludes the farther, smaller one); box k's translation is the
     weighted mean `v_k = sum_p w_p f_p / sum_p w_p` of the field over the pixels it owns, and each of them moves
-    by `w_p v_k`; pixels outside every box do not move. `refine(v [K,3], px, own) -> [K,3]` replaces the box
-    vectors before they are spread (`model.box_search`; px: `box_pixels`, own: `owned_rows`). `boxes`: B tensors
+    by `w_p v_k`; pixels outside every box do not move. `refine(v [K,3], px, own) -> (v [K,3], w [Q] or None)`
+    replaces the box vectors before they are spread, and the weights of the owned rows when w is given
+    (`model.box_search`, `model.search_mask`; px: `box_pixels`, own: `owned_rows`, Q = own.sum()). `boxes`: B tensors
     [N,4] (DESIGN §2), clipped as in CSAC (a box outside the image moves nothing). NaN or inf in `field` or
     `weight` raises ValueError (when `check_values()`).
 
@@ -247,15 +250,19 @@ def rigid_box_field(
     check_finite("weight", weight)
     px = box_pixels(boxes, H, W, field.device)
     K = len(px.count)
-    own = owned_rows(px, B * H * W)  # [P]
+    if depth is not None:
+        check_shape(depth, "B,1,H,W", "depth", {"B": B, "H": H, "W": W})
+    own = owned_rows(px, B * H * W, None if depth is None else depth.reshape(-1)[px.pixel])  # [P]
     f = field.permute(0, 2, 3, 1).reshape(-1, 3)[px.pixel]  # [P,3]
     w = weight.reshape(-1)[px.pixel]  # [P]
     w_own = w * own  # a box's mean runs over the pixels it owns (an occluded part belongs to the occluder)
     total = field.new_zeros(K, 3).index_add(0, px.box, w_own[:, None] * f)
     v = total / field.new_zeros(K).index_add(0, px.box, w_own).clamp_min(RIGID_EPS)[:, None]  # [K,3]
+    w_spread = w[own]
     if refine is not None:
-        v = refine(v, px, own)
-    out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), w[own, None] * v[px.box[own]])
+        v, refined = refine(v, px, own)
+        w_spread = w_spread if refined is None else refined.to(w.dtype)
+    out = field.new_zeros(B * H * W, 3).index_put((px.pixel[own],), w_spread[:, None] * v[px.box[own]])
     return out.view(B, H, W, 3).permute(0, 3, 1, 2) + 0.0 * field  # + 0 x field: a graph even without boxes
 
 
@@ -296,7 +303,10 @@ class DacsacModel(nn.Module):
     `rigid_boxes` (default False; a departure when True): one translation per box, `rigid_box_field` of the
     network's field and motion mask (Insta-DM's per-object rigid motion; zero outside the boxes too);
     `box_search` (default False; a departure) finds each box's motion along the optical axis by a search
-    in the forward pass (`box_search.search_z`).
+    in the forward pass (`box_search.search_z`). `box_owner` (with `rigid_boxes`): which box a pixel in
+    several boxes moves with, "size" (the largest) or "depth" (the one whose foreground depth is nearest the
+    pixel's, `csac_kernels.owned_rows`). `search_mask` (with `box_search`; a departure): the box pixels' mask
+    is the search's per-pixel verdict, 0 or 1 (`box_search.SEARCH_MARGIN`), not the network's.
     """
 
     def __init__(
@@ -312,12 +322,20 @@ class DacsacModel(nn.Module):
         residual_in_boxes: bool = False,
         rigid_boxes: bool = False,
         box_search: bool = False,
+        box_owner: str = "size",
+        search_mask: bool = False,
     ) -> None:
         super().__init__()
         if not height_prior > 0:
             raise ValueError(f"height_prior must be positive, got {height_prior}")
         if box_search and not rigid_boxes:
             raise ValueError("box_search searches one vector per box: it needs rigid_boxes=True")
+        if search_mask and not box_search:
+            raise ValueError("search_mask takes the mask from the box search: it needs box_search=True")
+        if box_owner not in BOX_OWNERS:
+            raise ValueError(f"box_owner must be one of {BOX_OWNERS}, got {box_owner!r}")
+        if box_owner != "size" and not rigid_boxes:
+            raise ValueError("box_owner decides which box moves a pixel: it needs rigid_boxes=True")
         self.depth_net = depth_net if depth_net is not None else DepthNet(preset=preset)
         self.motion_net = motion_net if motion_net is not None else MotionNet(preset=preset)
         prior = torch.tensor(float(height_prior))
@@ -331,6 +349,8 @@ class DacsacModel(nn.Module):
         self.residual_in_boxes = residual_in_boxes
         self.rigid_boxes = rigid_boxes
         self.box_search = box_search
+        self.box_owner = box_owner
+        self.search_mask = search_mask
 
     def forward(
         self,
@@ -484,9 +504,14 @@ class DacsacModel(nn.Module):
             refine = None
             if search is not None:
                 I1, D1, T_21, K, keep = search
-                refine = lambda v, px, own: torch.cat(  # noqa: E731
-                    [v[:, :2], search_z(v, px, own, I1, D1, I2, D2, T_21, K, keep)[:, None]], dim=1)
-            return rigid_box_field(field, mask, boxes, refine=refine), maps
+
+                def refine(v: torch.Tensor, px: BoxPixels, own: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+                    """The box vectors [K,3] with the searched v_z; the search's mask [Q] with `search_mask`."""
+                    found = search_z(v, px, own, I1, D1, I2, D2, T_21, K, keep)
+                    return torch.cat([v[:, :2], found.z[:, None]], dim=1), found.moving if self.search_mask else None
+
+            owner_depth = D2 if self.box_owner == "depth" else None
+            return rigid_box_field(field, mask, boxes, refine=refine, depth=owner_depth), maps
         residual, maps = self.motion_net.residual(ego_image, ego_depth, I2, D2, with_attention=True)
         if self.residual_in_boxes:
             residual = residual * boxes_to_mask(boxes, H, W)

@@ -8,4 +8,5 @@ bash scripts/setup.sh
 # One torch thread: the same numbers on every machine, and no thread spinning when cores are shared.
 export DACSAC_FAST="${DACSAC_FAST:-1}" MPLBACKEND=Agg OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 python -m pytest tests notebooks --nbval --nbval-current-env -q --durations=15 "$@" \
-    --doctest-modules dacsac_lite/geometry.py dacsac_lite/csac.py dacsac_lite/losses.py dacsac_lite/shapes.py
+    --doctest-modules dacsac_lite/geometry.py dacsac_lite/csac.py dacsac_lite/losses.py dacsac_lite/shapes.py \
+    dacsac_lite/box_search.py

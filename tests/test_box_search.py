@@ -1,9 +1,11 @@
 """model.box_search: the per-box search along z finds a known motion in the forward pass; its pieces by hand."""
 
+import math
+
 import pytest
 import torch
 
-from dacsac_lite.box_search import SEARCH_STEPS, candidate_fields, ego_scale, search_z
+from dacsac_lite.box_search import SEARCH_STEPS, candidate_fields, depth_groups, ego_scale, search_z
 from dacsac_lite.csac_kernels import box_pixels, owned_rows
 from dacsac_lite.geometry import inverse_warp
 from dacsac_lite.pipeline import DacsacModel
@@ -62,9 +64,9 @@ def test_the_depth_inconsistency_alone_finds_z_on_a_flat_image():
     own = owned_rows(px, H * W)
     vectors = torch.tensor([[0.0, 0.0, -2.0]])
     keep = torch.ones(1, 1, H, W, dtype=torch.bool)
-    assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, keep).tolist() == pytest.approx([0.5])
+    assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, keep).z.tolist() == pytest.approx([0.5])
     nothing_kept = torch.zeros_like(keep)  # no pixel to judge by: the box keeps its own v_z
-    assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, nothing_kept).tolist() == [-2.0]
+    assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, nothing_kept).z.tolist() == [-2.0]
     with pytest.raises(ValueError, match="vectors"):  # one vector per box of px
         search_z(torch.zeros(2, 3), px, own, I1, D1, I2, D2, T, K, keep)
     with pytest.raises(ValueError, match="D1"):
@@ -74,3 +76,55 @@ def test_the_depth_inconsistency_alone_finds_z_on_a_flat_image():
 def test_box_search_needs_rigid_boxes():
     with pytest.raises(ValueError, match="rigid_boxes"):
         DacsacModel(preset="lite", box_search=True)
+
+
+def test_search_mask_moves_the_part_of_the_box_that_moves():
+    """The left columns 16-22 of the box move 1 m along z, its right columns 23-29 do not: the source depth is
+    the truth (11 where the moving pixels come from, 10 elsewhere). The search finds z = 1 for the box, and
+    with `search_mask` the moving columns move by it and the static ones not at all (their best candidate is no
+    cheaper than no motion); without it every box pixel moves."""
+    g = torch.Generator().manual_seed(0)
+    source = torch.rand(1, 3, H, W, generator=g)
+    pose = torch.eye(4).repeat(1, 2, 1, 1)
+    pose[0, 1, 0, 3] = 1.0
+    D2 = torch.full((1, 1, H, W), Z)
+    motion = torch.zeros(1, 3, H, W)
+    motion[0, 2, 14:26, 16:23] = 1.0
+    true_warp = inverse_warp(source, D2, pose[:, 1], K, residual=motion)
+    D1 = torch.full((1, 1, H, W), Z)
+    u, v = true_warp.pixels[0, :, 14:26, 16:23].flatten(1)
+    for du in (0, 1):
+        for dv in (0, 1):
+            D1[0, 0, (v.floor() + dv).long(), (u.floor() + du).long()] = Z + 1.0
+    batch = {"images": torch.stack([source, true_warp.image], 1), "K": K, "boxes": [[BOX, BOX]]}
+    overrides = {"depth": torch.stack([D1, D2], 1), "pose": pose}
+    torch.manual_seed(0)
+    masked = DacsacModel(preset="lite", rigid_boxes=True, box_search=True, search_mask=True, splat_upscale=1)
+    z = masked(batch, overrides=overrides, pairs=[(0, 1)]).pair(0, 1).residual[0, 2]
+    inner_moving, inner_static = z[15:25, 17:22], z[15:25, 24:29]  # a pixel off the boundary
+    assert (inner_moving == 1.0).float().mean() >= 0.9
+    assert (inner_static == 0.0).float().mean() >= 0.9
+    assert set(z[14:26, 16:30].unique().tolist()) <= {0.0, 1.0}  # a 0-or-1 mask times the box's v_z
+    plain = DacsacModel(preset="lite", rigid_boxes=True, box_search=True, splat_upscale=1)
+    plain.load_state_dict(masked.state_dict())
+    assert (plain(batch, overrides=overrides, pairs=[(0, 1)]).pair(0, 1).residual[0, 2, 14:26, 16:30] > 0.5).all()
+
+
+def test_search_mask_needs_box_search_and_box_owner_is_checked():
+    with pytest.raises(ValueError, match="box_search"):
+        DacsacModel(preset="lite", rigid_boxes=True, search_mask=True)
+    with pytest.raises(ValueError, match="box_owner"):
+        DacsacModel(preset="lite", rigid_boxes=True, box_owner="nearest")
+    with pytest.raises(ValueError, match="rigid_boxes"):
+        DacsacModel(preset="lite", box_owner="depth")
+
+
+def test_depth_groups_fill_the_seed_by_depth_box_by_box():
+    """Box 0: seed at depth 10 (log mean log 10), rest at 10.5, 30, 40 -> 10.5 joins (|log 1.05| < its distance
+    to the rest's mean). Box 1 has no seed: nothing moves. Box 2 is all seed: all move."""
+    seed = torch.tensor([True, False, False, False, False, False, True, True])
+    depth = torch.tensor([10.0, 10.5, 30.0, 40.0, 5.0, 6.0, 7.0, 70.0])
+    box = torch.tensor([0, 0, 0, 0, 1, 1, 2, 2])
+    rest = (math.log(10.5) + math.log(30.0) + math.log(40.0)) / 3
+    assert abs(math.log(10.5) - math.log(10.0)) < abs(math.log(10.5) - rest)  # the hand check of row 1
+    assert depth_groups(seed, depth, box, 3).tolist() == [True, True, False, False, False, False, True, True]

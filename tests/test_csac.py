@@ -20,7 +20,9 @@ from dacsac_lite.csac import (
 from dacsac_lite.csac_kernels import (
     BLOCK,
     PenaltySum,
+    depth_distance,
     gather_vectors,
+    owned_rows,
     penalty_sides,
     scaled_inlier_score,
     scaled_relative_l1,
@@ -166,6 +168,26 @@ def test_box_pixels_half_open_and_clipped():
     assert px.pixel[:2].tolist() == [1 * 5 + 2, 1 * 5 + 3]  # (u, v) = (2, 1), (3, 1)
     assert px.pixel[2:].tolist() == list(range(15))
     assert len(box_pixels([torch.tensor([[2.0, 1.0, 2.0, 3.0]])], 3, 5).pixel) == 0  # zero width
+
+
+def test_owned_rows_by_size_and_by_depth():
+    """A 1 x 7 image: the big box (columns 0-4) holds a near car (depth 5) on columns 0-2 and the far car of the
+    small box (columns 3-6, depth 20) shows in its columns 3-4. By size the big box owns columns 3-4; by depth
+    the small one does (each box's foreground is its near side: the big box's mean log depth is log 5, the
+    small box's log 20)."""
+    boxes = [torch.tensor([[0.0, 0.0, 5.0, 1.0], [3.0, 0.0, 7.0, 1.0]])]
+    px = box_pixels(boxes, height=1, width=7)
+    depth = torch.tensor([5.0, 5.0, 5.0, 20.0, 20.0, 40.0, 40.0])[px.pixel]
+    owner = lambda own: {int(p): int(b) for p, b, o in zip(px.pixel, px.box, own) if o}  # noqa: E731
+    by_size = owned_rows(px, 7)
+    assert owner(by_size) == {0: 0, 1: 0, 2: 0, 3: 0, 4: 0, 5: 1, 6: 1}
+    assert owner(owned_rows(px, 7, depth)) == {0: 0, 1: 0, 2: 0, 3: 1, 4: 1, 5: 1, 6: 1}
+    distance = depth_distance(depth, px)
+    assert torch.allclose(distance[:5], torch.tensor([0.0, 0.0, 0.0, math.log(4), math.log(4)]))
+    assert torch.allclose(distance[5:], torch.tensor([0.0, 0.0, math.log(2), math.log(2)]))
+    assert torch.equal(owned_rows(px, 7, torch.full_like(depth, 7.0)), by_size)  # all distances 0: size decides
+    with pytest.raises(ValueError, match="depth"):
+        owned_rows(px, 7, depth[:-1])
 
 
 @pytest.mark.parametrize("csac", [csac_loss, algorithm1])

@@ -421,6 +421,20 @@ def test_rigid_box_field_by_hand():
     assert torch.allclose(out[0, 2, :, 3:6], torch.full((3, 3), 0.25)) and out[0, 1].abs().max() == 0
 
 
+def test_rigid_box_field_gives_shared_pixels_to_the_box_nearest_in_depth():
+    """model.box_owner depth: columns 3-4 lie in both boxes and at the small box's depth (20), so they move with
+    it (z = 2), not with the big box (z = 1) as by size."""
+    field = torch.zeros(1, 3, 1, 7)
+    field[0, 2, 0, :3], field[0, 2, 0, 3:] = 1.0, 2.0
+    depth = torch.tensor([5.0, 5.0, 5.0, 20.0, 20.0, 40.0, 40.0]).view(1, 1, 1, 7)
+    boxes = [torch.tensor([[0.0, 0.0, 5.0, 1.0], [3.0, 0.0, 7.0, 1.0]])]
+    assert rigid_box_field(field, None, boxes, depth=depth)[0, 2, 0].tolist() == [1, 1, 1, 2, 2, 2, 2]
+    by_size = rigid_box_field(field, None, boxes)[0, 2, 0]  # the big box: (3 x 1 + 2 x 2) / 5 = 1.4
+    assert torch.allclose(by_size, torch.tensor([1.4] * 5 + [2.0] * 2))
+    with pytest.raises(ValueError, match="depth"):
+        rigid_box_field(field, None, boxes, depth=depth[..., :-1])
+
+
 def test_rigid_box_field_overlap_gradient_and_no_boxes():
     field = torch.zeros(1, 3, 4, 4, requires_grad=True)
     with torch.no_grad():

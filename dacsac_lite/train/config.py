@@ -26,7 +26,7 @@ import yaml
 
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD
 from dacsac_lite.objective import LossOptions
-from dacsac_lite.pipeline import DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE
+from dacsac_lite.pipeline import BOX_OWNERS, DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE
 
 
 @dataclass
@@ -63,6 +63,8 @@ class ModelConfig:
     residual_in_boxes: bool = False  # residual field zero outside the detection boxes (a departure; paper: dense)
     rigid_boxes: bool = False  # one translation per box x the motion mask (`pipeline.rigid_box_field`; a departure)
     box_search: bool = False  # rigid_boxes: each box's v_z found by a search in the forward pass (`box_search`; a departure)
+    search_mask: bool = False  # box_search: a box pixel moves where a searched motion beats none (0 or 1; a departure)
+    box_owner: str = "size"  # rigid_boxes: a pixel in several boxes moves with the largest box or the nearest in depth
 
 
 @dataclass
@@ -173,6 +175,12 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"train.oracle must list distinct ground truths from 'depth', 'pose', got {t.oracle}")
     if cfg.model.dam_position not in ("last", "every", "none"):
         raise ValueError(f"model.dam_position must be 'last', 'every' or 'none', got {cfg.model.dam_position!r}")
+    if m.box_owner not in BOX_OWNERS:
+        raise ValueError(f"model.box_owner must be one of {BOX_OWNERS}, got {m.box_owner!r}")
+    if (m.box_search or m.box_owner != "size") and not m.rigid_boxes or m.search_mask and not m.box_search:
+        raise ValueError("model.box_search and model.box_owner need model.rigid_boxes=true, model.search_mask needs "
+                         f"model.box_search=true; got rigid_boxes={m.rigid_boxes}, box_search={m.box_search}, "
+                         f"box_owner={m.box_owner!r}, search_mask={m.search_mask}")
     unknown = set(cfg.loss.weights) - {"phase1", "phase2", "phase3"}
     if unknown:
         raise ValueError(f"loss.weights has unknown phases {sorted(unknown)}; use phase1, phase2, phase3")
@@ -316,7 +324,7 @@ def flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 LEGACY_DEFAULTS: dict[str, Any] = {
     "model.residual_scale": 0.01, "model.refine_channels": 4, "model.motion_mask": False, "model.height_prior": 1.5,
     "model.learn_height_prior": True, "model.splat_upscale": 2, "model.inconsistency_threshold": 0.1, "model.residual_in_boxes": False,
-    "model.rigid_boxes": False, "model.box_search": False, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
+    "model.rigid_boxes": False, "model.box_search": False, "model.box_owner": "size", "model.search_mask": False, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
     "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.ramp_steps": {}, "train.oracle": [],
@@ -331,7 +339,7 @@ def _digest(flat: dict[str, Any]) -> str:
 NOT_ARCHITECTURE = frozenset(
     {"model.imagenet_weights", "model.height_prior", "model.learn_height_prior", "model.splat_upscale",
      "model.inconsistency_threshold", "model.residual_in_boxes", "model.rigid_boxes",
-     "model.box_search"}
+     "model.box_search", "model.box_owner", "model.search_mask"}
 )  # model fields that do not change which weights a model has
 
 

@@ -101,7 +101,8 @@ def build_model(cfg: Config) -> DacsacModel:
         depth, motion, preset=m.preset, height_prior=m.height_prior, learn_height_prior=m.learn_height_prior,
         splat_upscale=m.splat_upscale, inconsistency_threshold=m.inconsistency_threshold,
         inverse_consistent_ego=m.inverse_consistent_ego, residual_in_boxes=m.residual_in_boxes,
-        rigid_boxes=m.rigid_boxes, box_search=m.box_search,
+        rigid_boxes=m.rigid_boxes, box_search=m.box_search, box_owner=m.box_owner,
+        search_mask=m.search_mask,
     )
 
 
