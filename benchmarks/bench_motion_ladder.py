@@ -29,7 +29,8 @@ phase 2 (no L_mr) then `--steps` of phase 3, as the paper's scheme orders them. 
     python benchmarks/bench_motion_ladder.py --recipe --spread                           # a car's vector on its box?
     python benchmarks/bench_motion_ladder.py --quick                                     # smoke run
 
-Writes benchmarks/results/ladder/<name>.json (config overrides, every validation record, s/step).
+Writes benchmarks/results/ladder/<name>.json (config overrides, every validation record, s/step, and whether
+the issue's rung-1 or rung-3 targets hold at the last validation, `targets`).
 `--profile` trains nothing: the objective along the line from no motion to the true field
 (`objective.objective_profile`) and how well its descent direction points at the truth.
 
@@ -786,6 +787,18 @@ def diagnose(cfg, checkpoint: Path) -> dict:
     return summary
 
 
+def targets(rung: int, record: dict) -> dict[str, bool]:
+    """The issue's must-show at one validation record: rung 1 EPE ratio <= 0.5, cosine >= 0.8, moving IoU >= 0.6;
+    rung 3 EPE ratio <= 0.8 and IoU above the Otsu foreground's ({} for the other rungs)."""
+    f = lambda k: record.get(k, float("nan"))  # noqa: E731
+    if rung == 1:
+        return {"epe_ratio <= 0.5": f("motion_epe_ratio") <= 0.5, "cosine >= 0.8": f("motion_cosine") >= 0.8,
+                "iou >= 0.6": f("motion_iou") >= 0.6}
+    if rung == 3:
+        return {"epe_ratio <= 0.8": f("motion_epe_ratio") <= 0.8, "iou > otsu": f("motion_iou") > f("motion_iou_otsu")}
+    return {}
+
+
 def print_table(result: dict) -> None:
     """One line per validation: step, EPE ratio, cosine, static ratio, moving IoU and its baselines, L_p moving / static."""
     print(f"rung {result['rung']} {result['name']}: {' '.join(result['overrides']) or '(configs/synthetic.yaml)'}")
@@ -846,7 +859,11 @@ def main() -> None:
         return
     motion = {p: n for p, n in ((2, args.phase2_steps), (3, args.steps)) if n > 0}
     result = run(args.rung, name, motion, args.every, args.set, args.data, args.out, args.init)
+    result["targets"] = targets(args.rung, result["records"][-1]) if result["records"] else {}
     print_table(result)
+    if result["targets"]:
+        print("targets at the last validation: " + ", ".join(f"{k} {'holds' if ok else 'FAILS'}"
+                                                          for k, ok in result["targets"].items()))
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1))
     print(f"wrote {RESULTS / f'{name}.json'} ({result['wall_s']:.0f} s, {result['s_per_step']:.2f} s/step)")
