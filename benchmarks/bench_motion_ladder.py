@@ -457,8 +457,11 @@ vector instead of the cheapest candidate: 0.32 0.82 0.65; the seeds of the depth
     + model.search_mask, seeds only (n1_bs_smask_s0; stopped)         0.40 0.74 0.68   100: 0.41 0.76 0.69
     + model.search_mask with the depth groups (n1_bs_smaskd_s0)       0.26 0.89 0.65   0.26 0.90 0.65   0.26 0.91 0.65   0.27 0.89 0.65
       seed 1 (n1_bs_smaskd_s1)                                        0.25 0.92 0.66   0.26 0.91 0.65   0.25 0.91 0.65   0.25 0.91 0.65
+      seed 2 (n1_bs_smaskd_s2)                                        0.25 0.92 0.65   0.25 0.92 0.65   0.25 0.92 0.64   0.26 0.92 0.65
+      seed 0, seeds also off depth edges (3 x 3 log-depth range        0.28 0.87 0.64   50: 0.28 0.88 0.64 (stopped; a switch in
+        < 0.1; not in the library)                                                       the working copy only)
 
-Every validation of both runs lies within 0.25-0.35 / 0.81-0.92 / 0.64-0.66: the rung-1 target (EPE ratio <= 0.5,
+Every validation of the three runs lies within 0.25-0.35 / 0.81-0.92 / 0.64-0.66: the rung-1 target (EPE ratio <= 0.5,
 cosine >= 0.8, IoU >= 0.6 in 600 steps, box alone 0.62) holds from step 0 to 600. Step 0 is again the search
 alone (the network's x, y near 0); training changes little, because nothing but v_x and v_y is left for descent
 to learn. `--diagnose` at step 600 (seed 0): IoU 0.56 on the cars under 50 px (0.13-0.26 before), 0.59 on the
@@ -470,6 +473,8 @@ the background's and a candidate lowers D_diff.
     rung 3, the demo's schedule, R + rigid_boxes + motion_mask + box_search     end of phase 2     after phase 3
     + box_owner depth + search_mask, seed 0 (n3_smaskd_s0; Otsu 0.33-0.34)       0.87 0.41 0.50     0.78 0.48 0.52
       seed 1 (n3_smaskd_s1; Otsu 0.34-0.38)                                      0.86 0.32 0.53     0.78 0.41 0.51
+      seed 0 from scratch, the whole schedule (n3_demo_smaskd_s0)                0.87 0.41 0.50     0.78 0.48 0.52
+      seed 0, lambda_mp 0.17 in phase 3 (n3_smaskd_p3_mp017_s0, --init phase2)   0.87 0.41 0.50     0.76 0.53 0.52
 
 (Both from the phase-1 weights of n3_demo_rigid_bsearch and n3_demo_rigid_bsearch_mp017_s1, `--init
 .../phase1.pt --set train.phases=[2,3]`: phase 1 runs no residual branch, so it is the same 250 steps.) With the
