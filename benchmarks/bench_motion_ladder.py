@@ -475,13 +475,16 @@ the background's and a candidate lowers D_diff.
       seed 1 (n3_smaskd_s1; Otsu 0.34-0.38)                                      0.86 0.32 0.53     0.78 0.41 0.51
       seed 0 from scratch, the whole schedule (n3_demo_smaskd_s0)                0.87 0.41 0.50     0.78 0.48 0.52
       seed 0, lambda_mp 0.17 in phase 3 (n3_smaskd_p3_mp017_s0, --init phase2)   0.87 0.41 0.50     0.76 0.53 0.52
+      seed 2 from scratch (n3_demo_smaskd_s2; Otsu 0.34-0.36)                   1.11 0.18 0.47     0.94 0.22 0.43
 
 (Both from the phase-1 weights of n3_demo_rigid_bsearch and n3_demo_rigid_bsearch_mp017_s1, `--init
 .../phase1.pt --set train.phases=[2,3]`: phase 1 runs no residual branch, so it is the same 250 steps.) With the
 mask the search's, phase 3 (the paper's phase-3 weights) no longer undoes the field: where L_mp shrank the
 network's mask to zero (EPE ratio 0.95-1.00 after phase 3 before), it now has only v_x and v_y to shrink, and
 the EPE ratio falls in phase 3 (0.86-0.87 -> 0.78). The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu
-foreground's) holds after phase 3 for both seeds, by 0.02 on the EPE ratio. The boxes of the parked cars move
+foreground's) holds after phase 3 for seeds 0 and 1, by 0.02 on the EPE ratio, and not for seed 2 (0.94, IoU 0.43
+against 0.36): its phase 1 left the cars' depth worse (AbsRel on their pixels 0.92, against 0.65-0.78), and the
+search reads a car's motion from its depth. The boxes of the parked cars move
 (static ratio 0.68, against 0.08 on rung 1): with a learned depth (AbsRel 0.26-0.29) the search's costs are
 noisier everywhere.
 
