@@ -192,10 +192,12 @@ def test_grade_timeout_edited_or_deleted_checks_hidden_failure_and_missing(tmp_p
     _hand_in(subs, "library", released, "90_tiny.ipynb", {"ex90_1": "import colorsys\ndef f():\n    return round(3 * colorsys.rgb_to_hsv(0, 1, 0)[0])"})
     _hand_in(subs, "other", released, "99_other.ipynb", {})
     out = tmp_path / "grades.csv"
-    grades = grading.grade_submissions(subs, out, src, checks, timeout=6)
+    # the limit sits between a kernel's start and run of the tiny notebook (a few seconds, more on a loaded
+    # CI machine: 6 s was once too short there) and the 60 s the hanging answer sleeps
+    grades = grading.grade_submissions(subs, out, src, checks, timeout=20)
     assert len(grades) == 6
     rows = _rows(out)
-    assert rows["hangs", "90.1"] == ("0", "1", "the notebook ran past its time limit of 6 s")
+    assert rows["hangs", "90.1"] == ("0", "1", "the notebook ran past its time limit of 20 s")
     assert rows["edits_check", "90.1"] == ("0", "1", "check: f() must return 1, got 2")
     assert rows["deletes_check", "90.1"] == ("1", "1", "passed (2 checks)")
     assert rows["float", "90.1"] == ("0", "1", "hidden check: f() must return an int, got float")
