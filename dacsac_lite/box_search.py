@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import torch
 
-from dacsac_lite.csac_kernels import BoxPixels
+from dacsac_lite.csac_kernels import BoxPixels, box_mean
 from dacsac_lite.geometry import inverse_warp
 from dacsac_lite.losses import geometric_inconsistency
 from dacsac_lite.shapes import check_shape
@@ -42,7 +42,8 @@ class BoxSearch(NamedTuple):
     """What `search_z` finds: each box's v_z and, for `model.search_mask`, which of its pixels move."""
 
     z: torch.Tensor  # [K] the lowest-cost v_z of every box (depth units)
-    moving: torch.Tensor  # [Q] bool at the owned rows `px.pixel[own]`: the seed and its depth group (`depth_groups`)
+    moving: torch.Tensor | None  # [Q] bool at the owned rows `px.pixel[own]`: the seed and its depth group
+    # (`depth_groups`); None unless `search_z(..., with_mask=True)`
 
 
 def ego_scale(T_2_to_1: torch.Tensor) -> torch.Tensor:
@@ -73,12 +74,9 @@ def depth_groups(seed: torch.Tensor, depth: torch.Tensor, box: torch.Tensor, num
     """
     log_depth = depth.clamp_min(1e-6).log()
     seed_f = seed.to(log_depth.dtype)
-
-    def box_mean(weight: torch.Tensor) -> torch.Tensor:  # [Q] -> [Q]: each pixel's box mean of log depth
-        total = log_depth.new_zeros(num_boxes).index_add(0, box, weight * log_depth)
-        return (total / log_depth.new_zeros(num_boxes).index_add(0, box, weight).clamp_min(1e-12))[box]
-
-    nearer = (log_depth - box_mean(seed_f)).abs() < (log_depth - box_mean(1 - seed_f)).abs()
+    seed_mean = box_mean(log_depth, seed_f, box, num_boxes)[box]
+    rest_mean = box_mean(log_depth, 1 - seed_f, box, num_boxes)[box]
+    nearer = (log_depth - seed_mean).abs() < (log_depth - rest_mean).abs()
     has_seed = seed_f.new_zeros(num_boxes).index_add(0, box, seed_f)[box] > 0
     return seed | (nearer & has_seed)
 
@@ -86,13 +84,13 @@ def depth_groups(seed: torch.Tensor, depth: torch.Tensor, box: torch.Tensor, num
 @torch.no_grad()
 def search_z(
     vectors: torch.Tensor, px: BoxPixels, own: torch.Tensor, I1: torch.Tensor, D1: torch.Tensor, I2: torch.Tensor,
-    D2: torch.Tensor, T_2_to_1: torch.Tensor, K: torch.Tensor, keep: torch.Tensor,
+    D2: torch.Tensor, T_2_to_1: torch.Tensor, K: torch.Tensor, keep: torch.Tensor, with_mask: bool = False,
 ) -> BoxSearch:
-    """The lowest-cost v_z of every box and the pixels that move (module docstring) -> `BoxSearch`.
+    """The lowest-cost v_z of every box and, `with_mask`, the pixels that move (module docstring) -> `BoxSearch`.
 
     vectors [K,3] (the boxes of `px`, in its order); own [P] (`owned_rows`); I1, I2 [N,3,H,W]; D1, D2
     [N,1,H,W]; T_2_to_1 [N,4,4]; K [N,3,3]; keep [N,1,H,W] bool (pixels the stage-1 warp reached). A box
-    with no kept pixel keeps its own v_z; a pixel not kept does not move. The last of the J + 1 warps has no
+    with no kept pixel keeps its own v_z; a pixel not kept does not move. `with_mask` adds a last warp with no
     object motion (the reference of `moving`). Wrong shapes raise ValueError (the poses and K: `inverse_warp`).
     """
     dims = check_shape(I2, "N,3,H,W", "I2")
@@ -105,22 +103,27 @@ def search_z(
     owner = torch.full((N * H * W,), -1, dtype=torch.long, device=I2.device)
     owner[rows] = px.box[own]
     z = SEARCH_STEPS.to(I2) * ego_scale(T_2_to_1)
-    fields = torch.cat([candidate_fields(vectors, z, owner, I2.shape), I2.new_zeros(N, 3, H, W)])  # + no motion
-    warp = inverse_warp(I1.repeat(J + 1, 1, 1, 1), D2.repeat(J + 1, 1, 1, 1), T_2_to_1.repeat(J + 1, 1, 1),
-                        K.repeat(J + 1, 1, 1), residual=fields, src_depth=D1.repeat(J + 1, 1, 1, 1))
+    fields = candidate_fields(vectors, z, owner, I2.shape)
+    if with_mask:
+        fields = torch.cat([fields, I2.new_zeros(N, 3, H, W)])  # + no object motion
+    M = len(fields) // N  # warps: J candidates (+ 1)
+    warp = inverse_warp(I1.repeat(M, 1, 1, 1), D2.repeat(M, 1, 1, 1), T_2_to_1.repeat(M, 1, 1), K.repeat(M, 1, 1),
+                        residual=fields, src_depth=D1.repeat(M, 1, 1, 1))
 
-    def at_rows(x: torch.Tensor) -> torch.Tensor:  # [(J+1)*N,C,H,W] -> [J+1,Q,C] at the owned box pixels
-        return x.view(J + 1, N, x.shape[1], H * W).permute(0, 1, 3, 2).reshape(J + 1, N * H * W, -1)[:, rows]
+    def at_rows(x: torch.Tensor) -> torch.Tensor:  # [M*N,C,H,W] -> [M,Q,C] at the owned box pixels
+        return x.view(M, N, x.shape[1], H * W).permute(0, 1, 3, 2).reshape(M, N * H * W, -1)[:, rows]
 
     target = I2.permute(0, 2, 3, 1).reshape(N * H * W, 3)[rows]  # [Q,3]
     inconsistency = geometric_inconsistency(warp.computed_depth, warp.projected_depth)
-    cost = (at_rows(warp.image) - target).abs().mean(-1) + GEOMETRIC_WEIGHT * at_rows(inconsistency)[..., 0]  # [J+1,Q]
-    valid = at_rows(warp.valid)[..., 0] & keep.reshape(-1)[rows]  # [J+1,Q]
+    cost = (at_rows(warp.image) - target).abs().mean(-1) + GEOMETRIC_WEIGHT * at_rows(inconsistency)[..., 0]  # [M,Q]
+    valid = at_rows(warp.valid)[..., 0] & keep.reshape(-1)[rows]  # [M,Q]
     kept = valid[:J].to(cost.dtype)
     total = cost.new_zeros(J, len(vectors)).index_add(1, px.box[own], cost[:J] * kept)
     count = cost.new_zeros(J, len(vectors)).index_add(1, px.box[own], kept)
     best = z[torch.where(count > 0, total / count.clamp_min(1), torch.full_like(total, float("inf"))).argmin(0)]
-    cheapest = torch.where(valid[:J], cost[:J], torch.full_like(cost[:J], float("inf"))).amin(0)  # [Q]
-    seed = valid[J] & (cheapest <= cost[J] - SEARCH_MARGIN)
-    moving = depth_groups(seed, D2.reshape(-1)[rows], px.box[own], len(vectors))
+    moving = None
+    if with_mask:
+        cheapest = torch.where(valid[:J], cost[:J], torch.full_like(cost[:J], float("inf"))).amin(0)  # [Q]
+        seed = valid[J] & (cheapest <= cost[J] - SEARCH_MARGIN)
+        moving = depth_groups(seed, D2.reshape(-1)[rows], px.box[own], len(vectors))
     return BoxSearch(torch.where((count > 0).all(0), best, vectors[:, 2]), moving)

@@ -187,15 +187,18 @@ def owned_rows(px: BoxPixels, num_pixels: int, depth: torch.Tensor | None = None
     return (key >= 0) & (key == owner.scatter_reduce(0, px.pixel, key, "amax")[px.pixel])
 
 
+def box_mean(values: torch.Tensor, weight: torch.Tensor, box: torch.Tensor, num_boxes: int) -> torch.Tensor:
+    """Weighted mean of `values` [P] per box: weight [P] (>= 0), box [P] (< num_boxes) -> [num_boxes] (0: no weight)."""
+    total = values.new_zeros(num_boxes).index_add(0, box, weight * values)
+    return total / values.new_zeros(num_boxes).index_add(0, box, weight).clamp_min(1e-12)
+
+
 def depth_distance(depth: torch.Tensor, px: BoxPixels) -> torch.Tensor:
     """|log d_p - mean log depth of its box's Otsu foreground| of every packed row: depth [P] (> 0) -> [P]."""
     check_shape(depth, "P", "depth", {"P": len(px.pixel)})
     log_depth = depth.detach().clamp_min(1e-6).log()
     fg = otsu_foreground(depth.detach(), px).to(log_depth.dtype)
-    K = len(px.count)
-    total = log_depth.new_zeros(K).index_add(0, px.box, fg * log_depth)
-    mean = total / log_depth.new_zeros(K).index_add(0, px.box, fg).clamp_min(1)
-    return (log_depth - mean[px.box]).abs()
+    return (log_depth - box_mean(log_depth, fg, px.box, len(px.count))[px.box]).abs()
 
 
 def per_row(table: torch.Tensor, px: BoxPixels) -> torch.Tensor:

@@ -222,6 +222,19 @@ BOX_OWNERS = ("size", "depth")  # model.box_owner: the rule that gives a pixel i
 RIGID_EPS = 1e-8  # least mask weight of a box in `rigid_box_field`'s mean (a box whose mask is ~0 everywhere)
 
 
+def check_box_options(rigid_boxes: bool, box_search: bool, box_owner: str, search_mask: bool) -> None:
+    """Raise ValueError for box options no model can run (`DacsacModel`'s and a config's `model.*`)."""
+    got = f"got rigid_boxes={rigid_boxes}, box_search={box_search}, box_owner={box_owner!r}, search_mask={search_mask}"
+    if box_owner not in BOX_OWNERS:
+        raise ValueError(f"box_owner must be one of {BOX_OWNERS}, got {box_owner!r}")
+    if box_search and not rigid_boxes:
+        raise ValueError(f"box_search searches one vector per box: it needs rigid_boxes=True; {got}")
+    if search_mask and not box_search:
+        raise ValueError(f"search_mask takes the mask from the box search: it needs box_search=True; {got}")
+    if box_owner != "size" and not rigid_boxes:
+        raise ValueError(f"box_owner decides which box moves a pixel: it needs rigid_boxes=True; {got}")
+
+
 def rigid_box_field(
     field: torch.Tensor, weight: torch.Tensor | None, boxes: list[torch.Tensor],
     refine: Callable[[torch.Tensor, BoxPixels, torch.Tensor], tuple[torch.Tensor, torch.Tensor | None]] | None = None,
@@ -328,14 +341,7 @@ class DacsacModel(nn.Module):
         super().__init__()
         if not height_prior > 0:
             raise ValueError(f"height_prior must be positive, got {height_prior}")
-        if box_search and not rigid_boxes:
-            raise ValueError("box_search searches one vector per box: it needs rigid_boxes=True")
-        if search_mask and not box_search:
-            raise ValueError("search_mask takes the mask from the box search: it needs box_search=True")
-        if box_owner not in BOX_OWNERS:
-            raise ValueError(f"box_owner must be one of {BOX_OWNERS}, got {box_owner!r}")
-        if box_owner != "size" and not rigid_boxes:
-            raise ValueError("box_owner decides which box moves a pixel: it needs rigid_boxes=True")
+        check_box_options(rigid_boxes, box_search, box_owner, search_mask)
         self.depth_net = depth_net if depth_net is not None else DepthNet(preset=preset)
         self.motion_net = motion_net if motion_net is not None else MotionNet(preset=preset)
         prior = torch.tensor(float(height_prior))
@@ -507,8 +513,8 @@ class DacsacModel(nn.Module):
 
                 def refine(v: torch.Tensor, px: BoxPixels, own: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
                     """The box vectors [K,3] with the searched v_z; the search's mask [Q] with `search_mask`."""
-                    found = search_z(v, px, own, I1, D1, I2, D2, T_21, K, keep)
-                    return torch.cat([v[:, :2], found.z[:, None]], dim=1), found.moving if self.search_mask else None
+                    found = search_z(v, px, own, I1, D1, I2, D2, T_21, K, keep, with_mask=self.search_mask)
+                    return torch.cat([v[:, :2], found.z[:, None]], dim=1), found.moving
 
             owner_depth = D2 if self.box_owner == "depth" else None
             return rigid_box_field(field, mask, boxes, refine=refine, depth=owner_depth), maps

@@ -65,6 +65,7 @@ def test_the_depth_inconsistency_alone_finds_z_on_a_flat_image():
     vectors = torch.tensor([[0.0, 0.0, -2.0]])
     keep = torch.ones(1, 1, H, W, dtype=torch.bool)
     assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, keep).z.tolist() == pytest.approx([0.5])
+    assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, keep).moving is None  # no mask unless asked
     nothing_kept = torch.zeros_like(keep)  # no pixel to judge by: the box keeps its own v_z
     assert search_z(vectors, px, own, I1, D1, I2, D2, T, K, nothing_kept).z.tolist() == [-2.0]
     with pytest.raises(ValueError, match="vectors"):  # one vector per box of px

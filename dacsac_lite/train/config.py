@@ -26,7 +26,7 @@ import yaml
 
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD
 from dacsac_lite.objective import LossOptions
-from dacsac_lite.pipeline import BOX_OWNERS, DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE
+from dacsac_lite.pipeline import DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE, check_box_options
 
 
 @dataclass
@@ -175,12 +175,10 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"train.oracle must list distinct ground truths from 'depth', 'pose', got {t.oracle}")
     if cfg.model.dam_position not in ("last", "every", "none"):
         raise ValueError(f"model.dam_position must be 'last', 'every' or 'none', got {cfg.model.dam_position!r}")
-    if m.box_owner not in BOX_OWNERS:
-        raise ValueError(f"model.box_owner must be one of {BOX_OWNERS}, got {m.box_owner!r}")
-    if (m.box_search or m.box_owner != "size") and not m.rigid_boxes or m.search_mask and not m.box_search:
-        raise ValueError("model.box_search and model.box_owner need model.rigid_boxes=true, model.search_mask needs "
-                         f"model.box_search=true; got rigid_boxes={m.rigid_boxes}, box_search={m.box_search}, "
-                         f"box_owner={m.box_owner!r}, search_mask={m.search_mask}")
+    try:
+        check_box_options(m.rigid_boxes, m.box_search, m.box_owner, m.search_mask)
+    except ValueError as err:
+        raise ValueError(f"model.{err}") from None
     unknown = set(cfg.loss.weights) - {"phase1", "phase2", "phase3"}
     if unknown:
         raise ValueError(f"loss.weights has unknown phases {sorted(unknown)}; use phase1, phase2, phase3")
