@@ -24,6 +24,7 @@ phase 2 (no L_mr) then `--steps` of phase 3, as the paper's scheme orders them. 
     python benchmarks/bench_motion_ladder.py --rung 1 --recipe --steps 0 --phase2-steps 600 --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --name n1_p2_600_rigid_bsearch_s0
     python benchmarks/bench_motion_ladder.py --rung 1 --recipe --steps 0 --phase2-steps 600 --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --set model.box_owner=depth --set model.search_mask=true --name n1_bs_smaskd_s0
     python benchmarks/bench_motion_ladder.py --rung 3 --recipe --phase2-steps 100 --steps 50 --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --set model.box_owner=depth --set model.search_mask=true --name n3_demo_smaskd_s0
+    python benchmarks/bench_motion_ladder.py --rung 3 --recipe --phase2-steps 100 --steps 50 --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --set model.box_owner=depth --set model.search_mask=true --set model.search_weight=3 --set model.search_margin=0.01 --set train.seed=2 --name n3_demo_sw3_s2
     python benchmarks/bench_motion_ladder.py --profile [--recipe]                        # no training
     python benchmarks/bench_motion_ladder.py --recipe --diagnose runs/ladder/NAME/last.pt  # where the IoU is lost
     python benchmarks/bench_motion_ladder.py --recipe --spread                           # a car's vector on its box?
@@ -487,6 +488,59 @@ against 0.36): its phase 1 left the cars' depth worse (AbsRel on their pixels 0.
 search reads a car's motion from its depth. The boxes of the parked cars move
 (static ratio 0.68, against 0.08 on rung 1): with a learned depth (AbsRel 0.26-0.29) the search's costs are
 noisier everywhere.
+
+Rung 3's third seed, measured first. A probe of the phase-1 weights at inference (each car's median depth over
+the truth's, after the whole image's median scaling; 86 parked, 29 approaching, 24 receding cars of the validation
+streets): seed 2 puts the parked cars 1.42 x too far, the approaching 1.54 x, the receding 2.19 x (the static
+scene's explanation of a car driving away); seed 0 1.15 / 1.15 / 1.60. At 250 steps the lite DepthNet has not
+found the cars at all (its depth map is the road, the facades and the sky), the receding car ahead is a hole, and
+D_diff, which carries 100 x the weight of the L1 error in the search's cost, then reads the depth network's
+errors, not the cars' motion. Phase-1 variants (seed 2; depth AbsRel all / cars after phase 1, then the rung-3
+numbers after phase 3):
+
+    rung 3 seed 2, R + rigid_boxes + motion_mask + box_search + box_owner depth + search_mask
+    the same (n3_demo_smaskd_s2)                          phase 1 0.305 / 0.917    phase 3: 0.94 0.22 0.43 (Otsu 0.36)
+    loss.auto_mask from step 0 (n3_smaskd_am_s2)            the constant depth through phase 1 (AbsRel 0.584; stopped)
+    loss.auto_mask from step 100 (n3_am100_s2, --init)      0.354 / 1.014 (stopped)
+    lambda_h 0 in phase 1 (n3_p1_h0_s2)                     the constant depth (0.584 at step 100; stopped)
+    loss.height_depth foreground (n3_hfg_s2)                0.326 / 0.892    phase 2: 0.96 0.19 0.43, phase 3: 0.85 0.35 0.49 (Otsu 0.34)
+      seed 0 (n3_hfg_s0)                                    0.315 / 0.772    phase 2: 1.19 -0.01 0.53, phase 3: 0.87 0.37 0.50 (Otsu 0.31)
+    ... + lambda_h 1.0 in phases 1 and 3 (n3_hfg_h1_s2)     0.343 / 0.768    phase 2: 0.98 0.16 0.50, phase 3: 1.03 0.07 0.48
+    train.epochs [4, 2, 2] (200 + 100 + 100; n3_smaskd_422_s2) 0.294 / 0.790  phase 2: 0.97 0.22 0.50, phase 3: 0.87 0.37 0.50 (Otsu 0.33)
+
+`loss.height_depth` foreground (a departure, off) takes L_h's object depth from the box's Otsu foreground instead
+of every box pixel: at the true depth the box mean is a median 1.10 x f_y H / h on the ladder's streets (road and
+facade inside the box), the foreground's 1.02. It halves the depth's scale error after phase 1 (median gt / predicted
+1.52 -> 1.24 on seed 2, 1.30 -> 1.08 on seed 0) but not the cars' error against the road (parked 1.37 / 1.22 x),
+and the rung-3 numbers go one way on seed 2 and the other on seed 0: not kept.
+
+The search's weights are what mattered. The same phase-2 and phase-3 weights at inference, with the cost's
+weight on D_diff (`model.search_weight`, default 100) and the mask's margin (`model.search_margin`, default
+0.3, in the cost's units) changed (EPE ratio / cosine / IoU):
+
+    weights                          100, 0.3           30, 0.1           10, 0.03          10, 0.01          3, 0.01           1, 0.003          0, 0.005
+    seed 2 after phase 2             1.10 0.21 0.49     1.06 0.21 0.47    0.99 0.25 0.49    0.99 0.26 0.52                                        0.87 0.48 0.42
+    seed 0 after phase 3             0.78 0.48 0.52                       0.69 0.53 0.51                      0.62 0.65 0.52    0.63 0.72 0.53    0.71 0.59 0.43
+    seed 2 after phase 3             0.94 0.23 0.43                       0.82 0.39 0.49                      0.67 0.64 0.51    0.64 0.72 0.54    0.70 0.62 0.46
+    rung 1 seed 0, after 600 steps   0.27 0.89 0.65                       0.26 0.90 0.65                      0.33 0.83 0.62
+
+With the margin left at 0.3, seed 2's phase-2 weights at weight 30 / 10 / 0 score 1.05 0.17 0.17 / 0.99 0.12 0.12 /
+0.94 0.28 0.09 (the margin, in the cost's units, then leaves few seeds); after phase 3, weight 0 with margin 0.01
+scores 0.72 0.57 0.37 (seed 0) and 0.70 0.61 0.42 (seed 2), weight 3 with margin 0.03 0.65 0.59 0.46 and 0.71 0.56
+0.45. With the true depth (rung 1) D_diff
+reads a box's motion along the optical axis directly and a large weight is right; with a depth that has not
+found the cars the photometric error must lead. Trained with `model.search_weight` 3 and `model.search_margin`
+0.01 (phases 2 and 3 from the phase-1 weights above, `--init .../phase1.pt --set train.phases=[2,3]`):
+
+    rung 3, the demo's schedule, R + rigid_boxes + motion_mask + box_search + box_owner depth + search_mask
+    + search_weight 3, search_margin 0.01      phase 2 step 0 (the search alone)   end of phase 2     after phase 3
+    seed 0 (n3_gw3_s0; Otsu 0.33-0.34)         0.79 0.52 0.45                      0.67 0.58 0.48     0.62 0.72 0.50
+    seed 1 (n3_gw3_s1; Otsu 0.34-0.37)         0.70 0.63 0.49                      0.71 0.71 0.56     0.67 0.64 0.53
+    seed 2 (n3_gw3_s2; Otsu 0.34)              0.84 0.60 0.52                      0.83 0.51 0.50     0.78 0.56 0.51
+
+The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu foreground's, after the demo's schedule) holds on all three
+seeds, seed 2 by 0.02; the parked cars move less (static ratio 0.37-0.43, against 0.59-0.68 with the defaults).
+Every validation of the three runs: EPE ratio 0.62-0.91, IoU 0.45-0.56.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
 

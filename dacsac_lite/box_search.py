@@ -7,15 +7,19 @@ move away from it, as the nearer traffic does (median cosine -0.98; benchmarks/b
 "Telling a far car which way it moves"). A search needs no gradient: keep the network's v_x and v_y, try
 `SEARCH_STEPS` values of v_z on the pixels box k owns, and keep the one whose final warp costs least,
 
-    cost_k(z) = mean over the box's kept pixels of  |I2 - I_hat(z)|_1 + GEOMETRIC_WEIGHT x D_diff(z),
+    cost_k(z) = mean over the box's kept pixels of  |I2 - I_hat(z)|_1 + w_g x D_diff(z),
 
 an L1 photometric error and the depth inconsistency of the warp (Eq. 2 with the box moved by (v_x, v_y, z),
-its mask ignored). The search runs in the forward pass, in training and at inference; v_z then carries no
-gradient, v_x, v_y and the mask learn as before.
+its mask ignored), w_g = `model.search_weight` (`GEOMETRIC_WEIGHT` by default). With the true depth D_diff
+reads a box's motion along the optical axis directly; a learned depth that has not found the cars yet makes it
+noise, and a small w_g leaves the search to the photometric error (the ladder's rung 3: w_g 3). The search runs
+in the forward pass, in training and at inference; v_z then carries no gradient, v_x, v_y and the mask learn as
+before.
 
 `model.search_mask` (a departure) also takes the mask from the search, 0 or 1 per pixel. The seed: a box pixel
-whose cheapest candidate warp costs at least `SEARCH_MARGIN` less than the warp with no object motion (a
-per-pixel test, Monodepth2's auto-mask with the box's motions as the alternatives). A textureless car body
+whose cheapest candidate warp costs at least a margin (`model.search_margin`, in the cost's units;
+`SEARCH_MARGIN` by default) less than the warp with no object motion (a per-pixel test, Monodepth2's auto-mask
+with the box's motions as the alternatives). A textureless car body
 shows its motion nowhere, so the seed misses it; Assumption 1 fills it in: each pixel of the box joins the
 group, seed or rest, whose mean log depth is nearer its own (`depth_groups`). CSAC's inliers (Eq. 4) need a
 pixel's vector within about 7 % of the hypothesis on every axis, so a learned soft mask that varies by more
@@ -85,13 +89,15 @@ def depth_groups(seed: torch.Tensor, depth: torch.Tensor, box: torch.Tensor, num
 def search_z(
     vectors: torch.Tensor, px: BoxPixels, own: torch.Tensor, I1: torch.Tensor, D1: torch.Tensor, I2: torch.Tensor,
     D2: torch.Tensor, T_2_to_1: torch.Tensor, K: torch.Tensor, keep: torch.Tensor, with_mask: bool = False,
+    geometric_weight: float = GEOMETRIC_WEIGHT, margin: float = SEARCH_MARGIN,
 ) -> BoxSearch:
     """The lowest-cost v_z of every box and, `with_mask`, the pixels that move (module docstring) -> `BoxSearch`.
 
     vectors [K,3] (the boxes of `px`, in its order); own [P] (`owned_rows`); I1, I2 [N,3,H,W]; D1, D2
     [N,1,H,W]; T_2_to_1 [N,4,4]; K [N,3,3]; keep [N,1,H,W] bool (pixels the stage-1 warp reached). A box
     with no kept pixel keeps its own v_z; a pixel not kept does not move. `with_mask` adds a last warp with no
-    object motion (the reference of `moving`). Wrong shapes raise ValueError (the poses and K: `inverse_warp`).
+    object motion (the reference of `moving`). `geometric_weight`: w_g of the cost; `margin`: the seeds' margin.
+    Wrong shapes raise ValueError (the poses and K: `inverse_warp`).
     """
     dims = check_shape(I2, "N,3,H,W", "I2")
     check_shape(I1, "N,3,H,W", "I1", dims)
@@ -115,7 +121,7 @@ def search_z(
 
     target = I2.permute(0, 2, 3, 1).reshape(N * H * W, 3)[rows]  # [Q,3]
     inconsistency = geometric_inconsistency(warp.computed_depth, warp.projected_depth)
-    cost = (at_rows(warp.image) - target).abs().mean(-1) + GEOMETRIC_WEIGHT * at_rows(inconsistency)[..., 0]  # [M,Q]
+    cost = (at_rows(warp.image) - target).abs().mean(-1) + geometric_weight * at_rows(inconsistency)[..., 0]  # [M,Q]
     valid = at_rows(warp.valid)[..., 0] & keep.reshape(-1)[rows]  # [M,Q]
     kept = valid[:J].to(cost.dtype)
     total = cost.new_zeros(J, len(vectors)).index_add(1, px.box[own], cost[:J] * kept)
@@ -124,6 +130,6 @@ def search_z(
     moving = None
     if with_mask:
         cheapest = torch.where(valid[:J], cost[:J], torch.full_like(cost[:J], float("inf"))).amin(0)  # [Q]
-        seed = valid[J] & (cheapest <= cost[J] - SEARCH_MARGIN)
+        seed = valid[J] & (cheapest <= cost[J] - margin)
         moving = depth_groups(seed, D2.reshape(-1)[rows], px.box[own], len(vectors))
     return BoxSearch(torch.where((count > 0).all(0), best, vectors[:, 2]), moving)

@@ -31,6 +31,7 @@ from kornia.metrics import ssim
 
 from dacsac_lite.csac import EPS as CSAC_EPS
 from dacsac_lite.csac import CSACResult, box_pixels, csac_loss, magnitude
+from dacsac_lite.csac_kernels import box_mean, otsu_foreground
 from dacsac_lite.geometry import check_intrinsics, pixels_to_grid
 from dacsac_lite.shapes import Dims, check_shape
 from dacsac_lite.valuecheck import check_finite, check_values
@@ -270,7 +271,8 @@ def smoothness_loss(disparity: torch.Tensor, image: torch.Tensor) -> torch.Tenso
 
 
 def height_prior_loss(
-    depth: torch.Tensor, boxes: list[torch.Tensor], K: torch.Tensor, height_prior: torch.Tensor | float
+    depth: torch.Tensor, boxes: list[torch.Tensor], K: torch.Tensor, height_prior: torch.Tensor | float,
+    foreground: bool = False,
 ) -> torch.Tensor:
     """L_h (Struct2Depth's object size constraint) with box heights -> scalar.
 
@@ -281,12 +283,18 @@ def height_prior_loss(
     `|D_box - D_approx| / D_mean`, D_box the mean depth of the box's pixels (clipped to the image) and
     D_mean the image's mean depth, detached as in Insta-DM (so the loss cannot shrink by pushing the
     sky away), averaged over all boxes of the batch. Boxes with no pixel in the image are skipped; no box
-    gives 0 (attached to `depth`).
+    gives 0 (attached to `depth`). `foreground` (a departure, `loss.height_depth` "foreground"): D_box the
+    mean depth of the box's Otsu foreground (the nearer pixels, Algorithm 1's FgMask; chosen without
+    gradient) instead of every box pixel: Struct2Depth averages over the object's mask, and a box whose car
+    does not fill it also holds road and facade, which put the box mean behind the car.
 
     >>> K = torch.tensor([[[100.0, 0.0, 10.0], [0.0, 100.0, 10.0], [0.0, 0.0, 1.0]]])
     >>> box = [torch.tensor([[5.0, 5.0, 15.0, 15.0]])]  # 10 rows: a 1.5 high object is at f_y 1.5 / 10 = 15
     >>> height_prior_loss(torch.full((1, 1, 20, 20), 10.0), box, K, height_prior=1.5)  # |10 - 15| / 10
     tensor(0.5000)
+    >>> car = torch.full((1, 1, 20, 20), 20.0); car[..., 5:15, 5:10] = 15.0  # the car fills half its box, at 15
+    >>> height_prior_loss(car, box, K, 1.5), height_prior_loss(car, box, K, 1.5, foreground=True)  # |17.5 - 15| / 19.375
+    (tensor(0.1290), tensor(0.))
     """
     _check("depth", depth, "B,1,H,W")
     B, _, H, W = depth.shape
@@ -301,8 +309,9 @@ def height_prior_loss(
     px = box_pixels(boxes, H, W, depth.device)
     if len(px.count) == 0:
         return depth.sum() * 0.0
-    box_sum = depth.new_zeros(len(px.count)).index_add(0, px.box, depth.reshape(-1)[px.pixel])
-    d_box = box_sum / px.count.to(depth.dtype)
+    values = depth.reshape(-1)[px.pixel]
+    weight = otsu_foreground(values, px).to(depth.dtype) if foreground else torch.ones_like(values)
+    d_box = box_mean(values, weight, px.box, len(px.count))
     image, index = px.box_index[:, 0], px.box_index[:, 1]
     flat = torch.cat([bx.to(depth.device, depth.dtype).reshape(-1, 4) for bx in boxes])
     first = torch.tensor([0] + [len(bx.reshape(-1, 4)) for bx in boxes], device=depth.device).cumsum(0)

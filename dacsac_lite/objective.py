@@ -39,6 +39,7 @@ from dacsac_lite.pipeline import PipelineOutput, _frames, gt_residual_overrides,
 LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
 MOTION_NORMALIZATIONS = ("none", "translation")
 MR_GATES = ("none", "photometric")  # loss.mr_gate: which pixels Eq. 5's foreground term acts on
+HEIGHT_DEPTHS = ("box", "foreground")  # loss.height_depth: which pixels of a box give L_h its object depth
 
 
 @dataclass
@@ -70,6 +71,8 @@ class LossOptions:
       final warp fits the target better than the ego-motion warp alone (`auto_mask` with the rigid warp as
       the reference): a pixel whose motion the image does not show (the road under a car, a parked car) is
       not pushed up to its box's refined motion;
+    - `height_depth`: "box" (L_h's object depth the mean over every box pixel) or "foreground" (over the box's
+      Otsu foreground, the nearer pixels: `height_prior_loss(foreground=True)`, Struct2Depth's object mask);
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
       steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
@@ -90,6 +93,7 @@ class LossOptions:
     motion_normalization: str = "none"
     ms_norm: str = "l2"
     mr_gate: str = "none"
+    height_depth: str = "box"
     ramp_steps: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -127,6 +131,8 @@ def check_loss_options(o: LossOptions) -> None:
         raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")
     if o.mr_gate not in MR_GATES:
         raise ValueError(f"loss.mr_gate must be one of {MR_GATES}, got {o.mr_gate!r}")
+    if o.height_depth not in HEIGHT_DEPTHS:
+        raise ValueError(f"loss.height_depth must be one of {HEIGHT_DEPTHS}, got {o.height_depth!r}")
     if o.ms_norm not in MS_NORMS:
         raise ValueError(f"loss.ms_norm must be one of {MS_NORMS}, got {o.ms_norm!r}")
     bad = {k: n for k, n in o.ramp_steps.items() if k not in LOSS_KEYS or not isinstance(n, int) or n < 0}
@@ -223,7 +229,8 @@ def objective(
     def height() -> torch.Tensor:
         frames = outputs.depths.transpose(0, 1).flatten(0, 1)  # frame-major [S*B,1,H,W]
         boxes = _frame_boxes(batch, list(range(S)))
-        return height_prior_loss(frames, boxes, outputs.K.repeat(S, 1, 1), outputs.height_prior)
+        return height_prior_loss(frames, boxes, outputs.K.repeat(S, 1, 1), outputs.height_prior,
+                                 foreground=options.height_depth == "foreground")
 
     def consistency() -> torch.Tensor:
         reverse_residual = torch.cat([outputs.pair(b, a).residual for a, b in outputs.pair_keys])

@@ -37,7 +37,7 @@ import torch
 import torch.nn as nn
 
 from dacsac_lite.csac import CSACResult, csac_loss
-from dacsac_lite.box_search import search_z
+from dacsac_lite.box_search import GEOMETRIC_WEIGHT, SEARCH_MARGIN, search_z
 from dacsac_lite.csac_kernels import BoxPixels, box_pixels, owned_rows
 from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose, pose_vec2mat
@@ -222,9 +222,19 @@ BOX_OWNERS = ("size", "depth")  # model.box_owner: the rule that gives a pixel i
 RIGID_EPS = 1e-8  # least mask weight of a box in `rigid_box_field`'s mean (a box whose mask is ~0 everywhere)
 
 
-def check_box_options(rigid_boxes: bool, box_search: bool, box_owner: str, search_mask: bool) -> None:
+def check_box_options(
+    rigid_boxes: bool, box_search: bool, box_owner: str, search_mask: bool,
+    search_weight: float = GEOMETRIC_WEIGHT, search_margin: float = SEARCH_MARGIN,
+) -> None:
     """Raise ValueError for box options no model can run (`DacsacModel`'s and a config's `model.*`)."""
     got = f"got rigid_boxes={rigid_boxes}, box_search={box_search}, box_owner={box_owner!r}, search_mask={search_mask}"
+    for name, value in (("search_weight", search_weight), ("search_margin", search_margin)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < float("inf"):
+            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    if (search_weight, search_margin) != (GEOMETRIC_WEIGHT, SEARCH_MARGIN) and not box_search:
+        raise ValueError(f"search_weight and search_margin set the box search's cost: they need box_search=True; {got}")
+    if search_margin != SEARCH_MARGIN and not search_mask:
+        raise ValueError(f"search_margin decides the search's mask: it needs search_mask=True; {got}")
     if box_owner not in BOX_OWNERS:
         raise ValueError(f"box_owner must be one of {BOX_OWNERS}, got {box_owner!r}")
     if box_search and not rigid_boxes:
@@ -319,7 +329,8 @@ class DacsacModel(nn.Module):
     in the forward pass (`box_search.search_z`). `box_owner` (with `rigid_boxes`): which box a pixel in
     several boxes moves with, "size" (the largest) or "depth" (the one whose foreground depth is nearest the
     pixel's, `csac_kernels.owned_rows`). `search_mask` (with `box_search`; a departure): the box pixels' mask
-    is the search's per-pixel verdict, 0 or 1 (`box_search.SEARCH_MARGIN`), not the network's.
+    is the search's per-pixel verdict, 0 or 1, not the network's. `search_weight`, `search_margin` (with
+    `box_search`): the search's cost w_g x D_diff + L1 and the margin of its mask (`box_search.search_z`).
     """
 
     def __init__(
@@ -337,11 +348,13 @@ class DacsacModel(nn.Module):
         box_search: bool = False,
         box_owner: str = "size",
         search_mask: bool = False,
+        search_weight: float = GEOMETRIC_WEIGHT,
+        search_margin: float = SEARCH_MARGIN,
     ) -> None:
         super().__init__()
         if not height_prior > 0:
             raise ValueError(f"height_prior must be positive, got {height_prior}")
-        check_box_options(rigid_boxes, box_search, box_owner, search_mask)
+        check_box_options(rigid_boxes, box_search, box_owner, search_mask, search_weight, search_margin)
         self.depth_net = depth_net if depth_net is not None else DepthNet(preset=preset)
         self.motion_net = motion_net if motion_net is not None else MotionNet(preset=preset)
         prior = torch.tensor(float(height_prior))
@@ -357,6 +370,8 @@ class DacsacModel(nn.Module):
         self.box_search = box_search
         self.box_owner = box_owner
         self.search_mask = search_mask
+        self.search_weight = search_weight
+        self.search_margin = search_margin
 
     def forward(
         self,
@@ -513,7 +528,8 @@ class DacsacModel(nn.Module):
 
                 def refine(v: torch.Tensor, px: BoxPixels, own: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
                     """The box vectors [K,3] with the searched v_z; the search's mask [Q] with `search_mask`."""
-                    found = search_z(v, px, own, I1, D1, I2, D2, T_21, K, keep, with_mask=self.search_mask)
+                    found = search_z(v, px, own, I1, D1, I2, D2, T_21, K, keep, with_mask=self.search_mask,
+                                     geometric_weight=self.search_weight, margin=self.search_margin)
                     return torch.cat([v[:, :2], found.z[:, None]], dim=1), found.moving
 
             owner_depth = D2 if self.box_owner == "depth" else None

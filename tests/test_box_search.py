@@ -74,6 +74,33 @@ def test_the_depth_inconsistency_alone_finds_z_on_a_flat_image():
         search_z(vectors, px, own, I1, D1[..., :-1], I2, D2, T, K, keep)
 
 
+
+def test_the_search_weight_trades_the_depth_against_the_image():
+    """The box moves 1 m along z, but D1 is a depth that has not found it (10 everywhere, as D2): D_diff is least
+    with no motion, the L1 error at z = 1. w_g 100 (the default) follows the depth, w_g 0 the image; through the
+    model (`search_weight`) too."""
+    batch, overrides, (I1, _, I2, D2, T) = _scene(1.0)
+    px = box_pixels([BOX], H, W)
+    own = owned_rows(px, H * W)
+    vectors, keep = torch.zeros(1, 3), torch.ones(1, 1, H, W, dtype=torch.bool)
+    assert search_z(vectors, px, own, I1, D2, I2, D2, T, K, keep).z.tolist() == [0.0]
+    assert search_z(vectors, px, own, I1, D2, I2, D2, T, K, keep, geometric_weight=0.0).z.tolist() == [1.0]
+    blind = {**overrides, "depth": torch.stack([D2, D2], 1)}
+    torch.manual_seed(0)
+    model = DacsacModel(preset="lite", rigid_boxes=True, box_search=True, splat_upscale=1, search_weight=0.0)
+    assert torch.allclose(model(batch, overrides=blind, pairs=[(0, 1)]).pair(0, 1).residual[0, 2, 14:26, 16:30],
+                          torch.tensor(1.0))
+
+
+def test_the_search_cost_options_are_checked():
+    with pytest.raises(ValueError, match="box_search"):
+        DacsacModel(preset="lite", rigid_boxes=True, search_weight=3.0)
+    with pytest.raises(ValueError, match="search_mask"):
+        DacsacModel(preset="lite", rigid_boxes=True, box_search=True, search_margin=0.01)
+    for bad in (-1.0, float("nan"), float("inf"), True):
+        with pytest.raises(ValueError, match="search_weight"):
+            DacsacModel(preset="lite", rigid_boxes=True, box_search=True, search_weight=bad)
+
 def test_box_search_needs_rigid_boxes():
     with pytest.raises(ValueError, match="rigid_boxes"):
         DacsacModel(preset="lite", box_search=True)

@@ -101,7 +101,8 @@ def test_every_loss_and_model_option_is_reachable_and_fingerprinted():
         "loss.gammas=[1, 0]", "loss.photometric_blur=[2, 4]", "loss.motion_normalization=translation",
         "loss.csac_relative_floor=0.1", "loss.csac_hypotheses=null", "loss.auto_mask=true", "loss.tau=0.5",
         "model.splat_upscale=1", "model.height_prior=1.6", "train.oracle=[depth, pose]", "model.rigid_boxes=true",
-        "model.box_search=true", "model.search_mask=true", "model.box_owner=depth",
+        "model.box_search=true", "model.search_mask=true", "model.box_owner=depth", "model.search_weight=3",
+        "model.search_margin=0.01", "loss.height_depth=foreground",
     ])
     assert changed.loss.gammas == [1.0, 0.0] and changed.loss.photometric_blur == [2.0, 4.0]
     assert changed.loss.csac_hypotheses is None and changed.model.splat_upscale == 1
@@ -113,12 +114,15 @@ def test_every_loss_and_model_option_is_reachable_and_fingerprinted():
     model = build_model(changed)
     assert model.splat_upscale == 1 and float(model.height_prior) == pytest.approx(1.6) and model.rigid_boxes
     assert model.box_search and model.search_mask and model.box_owner == "depth"
+    assert (model.search_weight, model.search_margin) == (3.0, 0.01) and changed.loss.height_depth == "foreground"
     for sets in (["model.box_search=true"], ["model.rigid_boxes=true", "model.search_mask=true"],
-                 ["model.box_owner=depth"]):
+                 ["model.box_owner=depth"], ["model.rigid_boxes=true", "model.search_weight=3"]):
         with pytest.raises(ValueError, match="rigid_boxes=False|box_search=False"):
             load_config(None, sets)
     with pytest.raises(ValueError, match="box_owner must be one of"):
         load_config(None, ["model.rigid_boxes=true", "model.box_owner=nearest"])
+    with pytest.raises(ValueError, match="model.search_weight must be a finite number"):
+        load_config(None, ["model.rigid_boxes=true", "model.box_search=true", "model.search_weight=-1"])
 
 
 def test_errors_name_the_file_or_the_override(tmp_path):

@@ -145,6 +145,24 @@ def test_smoothness_hand_values():
     assert abs(smoothness_loss(5.0 * ramp, edge).item() - want) < 1e-6  # mean-normalised: scale-free
 
 
+def test_height_prior_on_the_box_foreground_hand_values():
+    """loss.height_depth foreground: D_box is the mean of the nearer (Otsu) pixels, the gradient only reaches them."""
+    depth = torch.full((1, 1, 40, 60), 20.0)
+    depth[..., 10:30, 5:15] = 7.5  # a car at D_approx (100 * 1.5 / 20 rows) filling the left half of its box
+    depth.requires_grad_(True)
+    K = _K(f=100.0)
+    boxes = [torch.tensor([[5.0, 10.0, 25.0, 30.0]])]
+    d_mean = (20.0 * (2400 - 200) + 7.5 * 200) / 2400
+    box = height_prior_loss(depth, boxes, K, 1.5)
+    assert abs(box.item() - abs((7.5 + 20.0) / 2 - 7.5) / d_mean) < 1e-5  # the facade puts the box mean behind the car
+    assert height_prior_loss(depth, boxes, K, 1.5, foreground=True).item() < 1e-6
+    nearer = height_prior_loss(depth, boxes, K, 1.0, foreground=True)  # D_approx 5: the car 2.5 too far
+    assert abs(nearer.item() - 2.5 / d_mean) < 1e-5
+    nearer.backward()
+    grad = depth.grad[0, 0]
+    assert (grad[10:30, 5:15] > 0).all() and (grad[10:30, 15:25] == 0).all()  # the facade in the box is left alone
+
+
 def test_height_prior_hand_values_and_gradient():
     depth = torch.full((1, 1, 40, 60), 10.0)
     K = _K(f=100.0)

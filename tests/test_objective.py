@@ -8,7 +8,7 @@ import torch
 
 from dacsac_lite.csac import csac_loss
 from dacsac_lite.data.synthetic import render_sequence
-from dacsac_lite.losses import blur, motion_sparsity_loss, normalize_motion, photometric_error, photometric_loss, sample_at
+from dacsac_lite.losses import blur, height_prior_loss, motion_sparsity_loss, normalize_motion, photometric_error, photometric_loss, sample_at
 from dacsac_lite.objective import LossOptions, objective, objective_profile, photometric_evidence, ramped_weights
 from dacsac_lite.pipeline import DacsacModel, gt_residual_overrides
 
@@ -156,3 +156,20 @@ def test_photometric_evidence_gates_the_foreground_term_of_eq5():
     assert float(gated["mr"]) == pytest.approx((1 - 1 / (1 + math.exp(-6.0))) * bg / result.num_pixels, rel=1e-4)
     with pytest.raises(ValueError, match="mr_gate"):
         LossOptions(mr_gate="always")
+
+
+def test_height_depth_reaches_l_h():
+    """loss.height_depth: L_h from every box pixel (the paper's) or from the box's nearer pixels."""
+    seq = render_sequence(2, 48, 160, seed=3)
+    batch = {"images": seq.images[None], "K": seq.K[None], "boxes": [seq.boxes]}
+    with torch.no_grad():
+        out = DacsacModel(preset="lite")(batch, overrides={"depth": seq.depth[None], "pose": seq.cam_to_world[None]},
+                                         residual_enabled=False)
+    _, box = objective(out, batch, {"h": 1.0}, LossOptions())
+    _, fg = objective(out, batch, {"h": 1.0}, LossOptions(height_depth="foreground"))
+    frames = seq.depth  # [S,1,H,W]: the true depth, L_h of each frame's boxes by hand
+    want = height_prior_loss(frames, list(seq.boxes), seq.K[None].repeat(2, 1, 1), out.height_prior.detach(), foreground=True)
+    h_fg, h_box = fg["h"].item(), box["h"].item()
+    assert h_fg == pytest.approx(want.item(), rel=1e-5) and h_fg != pytest.approx(h_box)
+    with pytest.raises(ValueError, match="height_depth"):
+        LossOptions(height_depth="mask")

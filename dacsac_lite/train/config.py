@@ -26,6 +26,7 @@ import yaml
 
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD
 from dacsac_lite.objective import LossOptions
+from dacsac_lite.box_search import GEOMETRIC_WEIGHT, SEARCH_MARGIN
 from dacsac_lite.pipeline import DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE, check_box_options
 
 
@@ -65,6 +66,8 @@ class ModelConfig:
     box_search: bool = False  # rigid_boxes: each box's v_z found by a search in the forward pass (`box_search`; a departure)
     search_mask: bool = False  # box_search: a box pixel moves where a searched motion beats none (0 or 1; a departure)
     box_owner: str = "size"  # rigid_boxes: a pixel in several boxes moves with the largest box or the nearest in depth
+    search_weight: float = GEOMETRIC_WEIGHT  # box_search: the search's cost L1 + this x D_diff (`box_search.search_z`)
+    search_margin: float = SEARCH_MARGIN  # search_mask: how much cheaper than no motion a seed's best warp must be
 
 
 @dataclass
@@ -176,7 +179,7 @@ def validate(cfg: Config) -> None:
     if cfg.model.dam_position not in ("last", "every", "none"):
         raise ValueError(f"model.dam_position must be 'last', 'every' or 'none', got {cfg.model.dam_position!r}")
     try:
-        check_box_options(m.rigid_boxes, m.box_search, m.box_owner, m.search_mask)
+        check_box_options(m.rigid_boxes, m.box_search, m.box_owner, m.search_mask, m.search_weight, m.search_margin)
     except ValueError as err:
         raise ValueError(f"model.{err}") from None
     unknown = set(cfg.loss.weights) - {"phase1", "phase2", "phase3"}
@@ -322,10 +325,10 @@ def flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 LEGACY_DEFAULTS: dict[str, Any] = {
     "model.residual_scale": 0.01, "model.refine_channels": 4, "model.motion_mask": False, "model.height_prior": 1.5,
     "model.learn_height_prior": True, "model.splat_upscale": 2, "model.inconsistency_threshold": 0.1, "model.residual_in_boxes": False,
-    "model.rigid_boxes": False, "model.box_search": False, "model.box_owner": "size", "model.search_mask": False, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
+    "model.rigid_boxes": False, "model.box_search": False, "model.box_owner": "size", "model.search_mask": False, "model.search_weight": 100.0, "model.search_margin": 0.3, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
-    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.ramp_steps": {}, "train.oracle": [],
+    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.height_depth": "box", "loss.ramp_steps": {}, "train.oracle": [],
 }
 
 
@@ -337,7 +340,7 @@ def _digest(flat: dict[str, Any]) -> str:
 NOT_ARCHITECTURE = frozenset(
     {"model.imagenet_weights", "model.height_prior", "model.learn_height_prior", "model.splat_upscale",
      "model.inconsistency_threshold", "model.residual_in_boxes", "model.rigid_boxes",
-     "model.box_search", "model.box_owner", "model.search_mask"}
+     "model.box_search", "model.box_owner", "model.search_mask", "model.search_weight", "model.search_margin"}
 )  # model fields that do not change which weights a model has
 
 

@@ -102,7 +102,7 @@ def build_model(cfg: Config) -> DacsacModel:
         splat_upscale=m.splat_upscale, inconsistency_threshold=m.inconsistency_threshold,
         inverse_consistent_ego=m.inverse_consistent_ego, residual_in_boxes=m.residual_in_boxes,
         rigid_boxes=m.rigid_boxes, box_search=m.box_search, box_owner=m.box_owner,
-        search_mask=m.search_mask,
+        search_mask=m.search_mask, search_weight=m.search_weight, search_margin=m.search_margin,
     )
 
 
