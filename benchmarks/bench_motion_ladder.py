@@ -537,9 +537,14 @@ found the cars the photometric error must lead. Trained with `model.search_weigh
     seed 0 (n3_gw3_s0; Otsu 0.33-0.34)         0.79 0.52 0.45                      0.67 0.58 0.48     0.62 0.72 0.50
     seed 1 (n3_gw3_s1; Otsu 0.34-0.37)         0.70 0.63 0.49                      0.71 0.71 0.56     0.67 0.64 0.53
     seed 2 (n3_gw3_s2; Otsu 0.34)              0.84 0.60 0.52                      0.83 0.51 0.50     0.78 0.56 0.51
+    seed 2 from scratch, the whole schedule with the options as --sets (n3_demo_sw3_s2): the same numbers at every
+      validation (phase 1 runs no search), 0.83 0.51 0.50 and 0.78 0.56 0.51
+
+    rung 1, R phase 2 + the same options and weights, 600 steps (n1_bs_sw3_s0)     step 0: 0.33 0.83 0.63    200: 0.36 0.83 0.61
+      400: 0.35 0.85 0.63    600: 0.33 0.84 0.62 (every validation 0.27-0.36 / 0.82-0.90 / 0.61-0.63; at weight 100: 0.27 0.89 0.65)
 
 The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu foreground's, after the demo's schedule) holds on all three
-seeds, seed 2 by 0.02; the parked cars move less (static ratio 0.37-0.43, against 0.59-0.68 with the defaults).
+seeds, seed 2 by 0.02, and rung 1 keeps its target with the same weights; the parked cars move less (static ratio 0.37-0.43, against 0.59-0.68 with the defaults).
 Every validation of the three runs: EPE ratio 0.62-0.91, IoU 0.45-0.56.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
