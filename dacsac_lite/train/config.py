@@ -24,9 +24,9 @@ from typing import Any
 
 import yaml
 
+from dacsac_lite.box_search import GEOMETRIC_WEIGHT, SEARCH_MARGIN
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD
 from dacsac_lite.objective import LossOptions
-from dacsac_lite.box_search import GEOMETRIC_WEIGHT, SEARCH_MARGIN
 from dacsac_lite.pipeline import DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE, check_box_options
 
 
