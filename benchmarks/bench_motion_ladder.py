@@ -544,7 +544,9 @@ found the cars the photometric error must lead. Trained with `model.search_weigh
       400: 0.35 0.85 0.63    600: 0.33 0.84 0.62 (every validation 0.27-0.36 / 0.82-0.90 / 0.61-0.63; at weight 100: 0.27 0.89 0.65)
 
 The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu foreground's, after the demo's schedule) holds on all three
-seeds, seed 2 by 0.02, and rung 1 keeps its target with the same weights; the parked cars move less (static ratio 0.37-0.43, against 0.59-0.68 with the defaults).
+seeds, seed 2 by 0.02, and rung 1 keeps its target with the same weights (the demo itself with all of it, its 5
+training streets and 1 validation street, `dacsac-lite demo --set ...`: EPE ratio 0.94, cosine 0.41, IoU 0.56,
+Otsu 0.32, depth AbsRel 0.21, 892 s beside other jobs; its nearest moving car's field points the wrong way); the parked cars move less (static ratio 0.37-0.43, against 0.59-0.68 with the defaults).
 Every validation of the three runs: EPE ratio 0.62-0.91, IoU 0.45-0.56.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
