@@ -75,25 +75,40 @@ def chapter_paths(notebook_dir: Path = NOTEBOOK_DIR) -> list[Path]:
     return paths
 
 
-def execute_chapter(path: Path, fast: bool, timeout: int) -> nbformat.NotebookNode:
-    """Run a chapter top to bottom in a fresh kernel (cwd = its folder); errors raise naming chapter and cell."""
+def execute_chapter(path: Path, fast: bool, timeout: int, attempts: int = 2) -> nbformat.NotebookNode:
+    """Run a chapter top to bottom in a fresh kernel (cwd = its folder); errors raise naming chapter and cell.
+
+    A cell that runs past `timeout` seconds starts the chapter again in a new kernel, up to `attempts` runs in
+    all: now and then a kernel goes idle without sending the reply its client waits for (a rare jupyter_client
+    hang, seen twice in this project's CI on a loaded machine), and a second kernel does not. A chapter that
+    is really too slow times out every time and raises naming it.
+    """
     import nbformat
     from nbclient import NotebookClient
-    from nbclient.exceptions import CellExecutionError
+    from nbclient.exceptions import CellExecutionError, CellTimeoutError
 
-    nb = nbformat.read(path, as_version=4)
+    if attempts < 1:
+        raise ValueError(f"attempts must be >= 1, got {attempts}")
     env = dict(os.environ, MPLBACKEND=INLINE_BACKEND)
     env.pop("DACSAC_FAST", None)
     if fast:
         env["DACSAC_FAST"] = "1"
-    client = NotebookClient(nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}},
-                            extra_arguments=[RETINA, FONT_HOOK])
-    try:
-        client.execute(env=env)
-    except CellExecutionError as err:
-        failed = next((i for i, c in enumerate(nb.cells) if any(o.get("output_type") == "error" for o in c.get("outputs", []))), "?")
-        raise RuntimeError(f"{path.name}: cell {failed} raised {err.ename}: {err.evalue}") from err
-    return nb
+    attempt = 0
+    while True:
+        attempt += 1
+        nb = nbformat.read(path, as_version=4)
+        client = NotebookClient(nb, timeout=timeout, kernel_name="python3",
+                                resources={"metadata": {"path": str(path.parent)}}, extra_arguments=[RETINA, FONT_HOOK])
+        try:
+            client.execute(env=env)
+            return nb
+        except CellExecutionError as err:
+            failed = next((i for i, c in enumerate(nb.cells) if any(o.get("output_type") == "error" for o in c.get("outputs", []))), "?")
+            raise RuntimeError(f"{path.name}: cell {failed} raised {err.ename}: {err.evalue}") from err
+        except CellTimeoutError as err:
+            if attempt == attempts:
+                raise RuntimeError(f"{path.name}: a cell ran past {timeout} s on each of {attempts} run(s)") from err
+            print(f"{path.name}: a cell ran past {timeout} s; running the chapter again in a new kernel", flush=True)
 
 
 def _png_with_text(png: bytes, key: str, value: str) -> bytes:

@@ -293,7 +293,7 @@ def html_dir() -> Path:
     if os.environ.get("DACSAC_BOOK_REUSE") == "1" and (BOOK / "_build" / "html" / "index.html").is_file():
         return BOOK / "_build" / "html"
     start = time.perf_counter()
-    built = book.build_book(BOOK, ROOT / "notebooks", fast=True)
+    built = book.build_book(BOOK, ROOT / "notebooks", fast=True, timeout=600)  # fast chapters: under 90 s each
     print(f"book build: {time.perf_counter() - start:.1f} s")
     return built
 
@@ -537,3 +537,20 @@ def test_the_page_checks_catch_the_faults_of_issue_19(html_dir, tmp_path):
         broken.unlink()
     for kind in (": equation ", ": table ", ": a table printed as text,"):
         assert any(kind in p for p in found), f"no{kind!r} problem found in {found}"
+
+
+def test_a_chapter_that_times_out_runs_again_in_a_new_kernel(tmp_path):
+    """A kernel that never answers (a rare jupyter_client hang) costs one timeout, not the build: the first run's
+    cell sleeps past the timeout, the second's finishes; a chapter that times out every time raises naming it."""
+    pytest.importorskip("nbclient")
+    marker = tmp_path / "first_run_done"
+    cell = (f"import pathlib, time\nm = pathlib.Path({str(marker)!r})\n"
+            "if not m.exists():\n    m.touch()\n    time.sleep(60)\nprint('finished')")
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(cell)])
+    path = tmp_path / "01_sleepy.ipynb"
+    nbformat.write(nb, path)
+    ran = book.execute_chapter(path, fast=True, timeout=3)
+    assert marker.exists() and "finished" in ran.cells[0].outputs[0]["text"]
+    marker.unlink()
+    with pytest.raises(RuntimeError, match=r"01_sleepy.ipynb: a cell ran past 3 s on each of 1 run"):
+        book.execute_chapter(path, fast=True, timeout=3, attempts=1)
