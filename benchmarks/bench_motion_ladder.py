@@ -546,7 +546,18 @@ found the cars the photometric error must lead. Trained with `model.search_weigh
 The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu foreground's, after the demo's schedule) holds on all three
 seeds, seed 2 by 0.02, and rung 1 keeps its target with the same weights (the demo itself with all of it, its 5
 training streets and 1 validation street, `dacsac-lite demo --set ...`: EPE ratio 0.94, cosine 0.41, IoU 0.56,
-Otsu 0.32, depth AbsRel 0.21, 892 s beside other jobs; its nearest moving car's field points the wrong way); the parked cars move less (static ratio 0.37-0.43, against 0.59-0.68 with the defaults).
+Otsu 0.32, depth AbsRel 0.21, 892 s beside other jobs; its nearest moving car's field points the wrong way).
+The weights 3 and 0.01 were chosen on these validation streets; on 4 fresh streets (seed 11, 24 snippets, the
+phase-3 weights at inference) the EPE ratio / IoU / Otsu are
+
+    trained with 3, 0.01 (n3_gw3_s0/1/2), run at 3, 0.01         0.78 0.48 0.30    0.78 0.52 0.33    0.89 0.56 0.32
+      the same weights run at 100, 0.3                           0.89 0.43 0.30    0.78 0.46 0.33    1.03 0.51 0.32
+    trained with the defaults (n3_demo_smaskd_s0, n3_smaskd_s1,
+      n3_demo_smaskd_s2), run at 100, 0.3                        0.96 0.52 0.30    0.85 0.47 0.35    1.00 0.55 0.33
+      the same weights run at 3, 0.01                            0.79 0.56 0.30    0.82 0.48 0.35    0.79 0.55 0.33
+
+so the search's weights lower the EPE ratio on every seed there too, and the target holds on two seeds of three
+(seed 2: 0.89); the parked cars move less (static ratio 0.37-0.43, against 0.59-0.68 with the defaults).
 Every validation of the three runs: EPE ratio 0.62-0.91, IoU 0.45-0.56.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
