@@ -2,7 +2,8 @@
 
 Cases (`CASES`): the CPU preset ("lite") at its resolution 208x64 with batch 4 (the paper's mini-batch) and 1,
 and 832x256 (the paper's KITTI resolution) with the "lite" and the "paper" preset, batch 1 (batch 4 of the
-paper preset takes minutes per step on two CPU cores; `--batch` sets one batch size for every case).
+paper preset takes minutes per step on two CPU cores; `--batch` sets one batch size for every case), and the
+CPU preset with the motion options of the ladder's rung 3 (`RUNG3`: rigid boxes and the box search, "rung3").
 A batch is one 3-frame snippet of the synthetic world (so CSAC sees real boxes) repeated; 4 pairs per
 snippet (both directions). Times are after one warm-up call; `forward_s` is the forward pass and the
 objective, `forward_backward_s` adds `backward()`.
@@ -27,10 +28,16 @@ from dacsac_lite.data.synthetic import render_sequence
 from dacsac_lite.nets import PRESETS
 from dacsac_lite.objective import objective
 from dacsac_lite.pipeline import DacsacModel
+from dacsac_lite.train.config import load_config
 from dacsac_lite.train.phases import get_phase
+from dacsac_lite.train.trainer import build_model
 
 RESULTS = Path(__file__).resolve().parent / "results" / "pipeline.json"
-CASES = [("lite", 64, 208, 4), ("lite", 64, 208, 1), ("lite", 256, 832, 1), ("paper", 256, 832, 1)]
+# the motion options of the ladder's rung 3 (benchmarks/bench_motion_ladder.py): one box motion, found by the search
+RUNG3 = ["model.residual_in_boxes=true", "model.rigid_boxes=true", "model.motion_mask=true", "model.box_search=true",
+         "model.box_owner=depth", "model.search_mask=true", "model.search_weight=3", "model.search_margin=0.01"]
+CASES = [("lite", 64, 208, 4, []), ("lite", 64, 208, 4, RUNG3), ("lite", 64, 208, 1, []), ("lite", 256, 832, 1, []),
+         ("paper", 256, 832, 1, [])]  # preset, height, width, batch, config overrides of the model
 
 
 def snippet_batch(height: int, width: int, device: torch.device) -> dict:
@@ -79,14 +86,16 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     lite = PRESETS["lite"]
-    cases = [("lite", lite.height, lite.width, 1)] if args.quick else CASES
+    cases = [("lite", lite.height, lite.width, 1, [])] if args.quick else CASES
     repeats = 1 if args.quick else args.repeats
     rows, snippets = [], {}
-    print(f"{'preset':>6} {'size':>8} {'batch':>5} {'forward s':>10} {'fwd+bwd s':>10} {'fwd+bwd CPU s':>14}")
-    for preset, height, width, batch_size in cases:
+    print(f"{'preset':>6} {'motion':>7} {'size':>8} {'batch':>5} {'forward s':>10} {'fwd+bwd s':>10} {'fwd+bwd CPU s':>14}")
+    for preset, height, width, batch_size, options in cases:
         batch_size = args.batch or batch_size
+        motion = "rung3" if options else "paper"
         torch.manual_seed(0)
-        model = DacsacModel(preset=preset).to(device)
+        model = (build_model(load_config(None, [f"model.preset={preset}", *options])) if options
+                 else DacsacModel(preset=preset)).to(device)
         if (height, width) not in snippets:
             snippets[height, width] = snippet_batch(height, width, device)
         one = snippets[height, width]
@@ -96,11 +105,11 @@ def main(argv: list[str] | None = None) -> dict:
             "boxes": one["boxes"] * batch_size,
         }
         times = time_case(model, batch, repeats, device)
-        row = dict(preset=preset, height=height, width=width, batch=batch_size, frames=3, pairs=4, **times)
+        row = dict(preset=preset, motion=motion, height=height, width=width, batch=batch_size, frames=3, pairs=4, **times)
         row.update({f"median_{k}": statistics.median(v) for k, v in times.items()})
         rows.append(row)
         print(
-            f"{preset:>6} {width}x{height:<4} {batch_size:>5} {row['median_forward_s']:10.3f} "
+            f"{preset:>6} {motion:>7} {width}x{height:<4} {batch_size:>5} {row['median_forward_s']:10.3f} "
             f"{row['median_forward_backward_s']:10.3f} {row['median_forward_backward_cpu_s']:14.3f}",
             flush=True,
         )

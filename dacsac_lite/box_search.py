@@ -33,7 +33,7 @@ from typing import NamedTuple
 import torch
 
 from dacsac_lite.csac_kernels import BoxPixels, box_mean
-from dacsac_lite.geometry import inverse_warp
+from dacsac_lite.geometry import backproject, sample_source, transform_points
 from dacsac_lite.losses import geometric_inconsistency
 from dacsac_lite.shapes import check_shape
 
@@ -55,15 +55,44 @@ def ego_scale(T_2_to_1: torch.Tensor) -> torch.Tensor:
     return T_2_to_1[:, :3, 3].norm(dim=1).mean().clamp_min(1e-6)
 
 
-def candidate_fields(vectors: torch.Tensor, z: torch.Tensor, owner: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
-    """Every box's pixels moved by (v_x, v_y, z_j): vectors [K,3], z [J], owner [N*H*W] (the box that owns a
-    pixel, -1 outside every box), shape (N, 3, H, W) -> J fields [J*N,3,H,W] (candidate-major)."""
-    N, _, H, W = shape
-    inside = owner >= 0
-    fields = vectors.new_zeros(len(z), N * H * W, 3)
-    fields[:, inside, :2] = vectors[owner[inside], :2]
-    fields[:, inside, 2] = z[:, None]
-    return fields.view(len(z), N, H, W, 3).permute(0, 1, 4, 2, 3).flatten(0, 1)
+class RowGrid(NamedTuple):
+    """Packed rows laid out per image: row q is slot `slot[q]` of image `image[q]`; `pixel` [N,L] the flat
+    in-image index of each slot (0 in the padding slots of images with fewer than L rows)."""
+
+    image: torch.Tensor  # [Q] long
+    slot: torch.Tensor  # [Q] long
+    pixel: torch.Tensor  # [N,L] long
+
+
+def row_grid(rows: torch.Tensor, N: int, HW: int) -> RowGrid:
+    """Flat indices `n*HW + p` [Q] -> `RowGrid` (L = the most rows of any image, at least 1).
+
+    >>> grid = row_grid(torch.tensor([5, 1, 7]), N=2, HW=4)  # image 1 pixel 1, image 0 pixel 1, image 1 pixel 3
+    >>> grid.image.tolist(), grid.slot.tolist(), grid.pixel.tolist()
+    ([1, 0, 1], [0, 0, 1], [[1, 0], [1, 3]])
+    """
+    image, pixel = rows // HW, rows % HW
+    order = torch.argsort(image, stable=True)
+    counts = torch.bincount(image, minlength=N)
+    starts = torch.cumsum(counts, 0) - counts
+    slot = torch.empty_like(rows)
+    slot[order] = torch.arange(len(rows), device=rows.device) - starts[image[order]]
+    table = torch.zeros(N, max(int(counts.max()) if len(rows) else 0, 1), dtype=torch.long, device=rows.device)
+    table[image, slot] = pixel
+    return RowGrid(image, slot, table)
+
+
+def candidate_points(points: torch.Tensor, offsets: torch.Tensor, grid: RowGrid) -> torch.Tensor:
+    """The rows' rigidly moved points plus each candidate's object motion, laid out per image.
+
+    points [N,3,H*W] (T X of every target pixel), offsets [M,Q,3] (candidate m's motion of row q) -> [N,3,M,L]
+    (the padding slots unmoved).
+    """
+    N, _, L = *points.shape[:2], grid.pixel.shape[1]
+    base = points.gather(2, grid.pixel[:, None].expand(N, 3, L))  # [N,3,L]
+    moved = base[:, :, None].repeat(1, 1, len(offsets), 1)  # [N,3,M,L]
+    moved[grid.image, :, :, grid.slot] += offsets.permute(1, 2, 0)  # [Q,3,M]
+    return moved
 
 
 def depth_groups(seed: torch.Tensor, depth: torch.Tensor, box: torch.Tensor, num_boxes: int) -> torch.Tensor:
@@ -97,27 +126,27 @@ def search_z(
     [N,1,H,W]; T_2_to_1 [N,4,4]; K [N,3,3]; keep [N,1,H,W] bool (pixels the stage-1 warp reached). A box
     with no kept pixel keeps its own v_z; a pixel not kept does not move. `with_mask` adds a last warp with no
     object motion (the reference of `moving`). `geometric_weight`: w_g of the cost; `margin`: the seeds' margin.
-    Wrong shapes raise ValueError (the poses and K: `inverse_warp`).
+    Wrong shapes raise ValueError. Only the box pixels are warped (`sample_source`).
     """
     dims = check_shape(I2, "N,3,H,W", "I2")
     check_shape(I1, "N,3,H,W", "I1", dims)
     for name, x in (("D1", D1), ("D2", D2), ("keep", keep)):
         check_shape(x, "N,1,H,W", name, dims)
+    check_shape(T_2_to_1, "N,4,4", "T_2_to_1", dims)
     check_shape(vectors, "K,3", "vectors", {"K": len(px.count)})
     N, _, H, W = I2.shape
     J, rows = len(SEARCH_STEPS), px.pixel[own]
-    owner = torch.full((N * H * W,), -1, dtype=torch.long, device=I2.device)
-    owner[rows] = px.box[own]
     z = SEARCH_STEPS.to(I2) * ego_scale(T_2_to_1)
-    fields = candidate_fields(vectors, z, owner, I2.shape)
+    offsets = torch.cat([vectors[px.box[own], None, :2].expand(-1, J, 2), z[None, :, None].expand(len(rows), J, 1)], 2)
+    offsets = offsets.transpose(0, 1)  # [J,Q,3]: candidate j moves box k's pixels by (v_x, v_y, z_j)
     if with_mask:
-        fields = torch.cat([fields, I2.new_zeros(N, 3, H, W)])  # + no object motion
-    M = len(fields) // N  # warps: J candidates (+ 1)
-    warp = inverse_warp(I1.repeat(M, 1, 1, 1), D2.repeat(M, 1, 1, 1), T_2_to_1.repeat(M, 1, 1), K.repeat(M, 1, 1),
-                        residual=fields, src_depth=D1.repeat(M, 1, 1, 1))
+        offsets = torch.cat([offsets, offsets.new_zeros(1, len(rows), 3)])  # + no object motion
+    grid = row_grid(rows, N, H * W)
+    points = transform_points(T_2_to_1, backproject(D2, K)).flatten(2)
+    warp = sample_source(I1, candidate_points(points, offsets, grid), K, src_depth=D1)  # fields on [N,C,M,L]
 
-    def at_rows(x: torch.Tensor) -> torch.Tensor:  # [M*N,C,H,W] -> [M,Q,C] at the owned box pixels
-        return x.view(M, N, x.shape[1], H * W).permute(0, 1, 3, 2).reshape(M, N * H * W, -1)[:, rows]
+    def at_rows(x: torch.Tensor) -> torch.Tensor:  # [N,C,M,L] -> [M,Q,C] at the owned box pixels
+        return x[grid.image, :, :, grid.slot].permute(2, 0, 1)
 
     target = I2.permute(0, 2, 3, 1).reshape(N * H * W, 3)[rows]  # [Q,3]
     inconsistency = geometric_inconsistency(warp.computed_depth, warp.projected_depth)

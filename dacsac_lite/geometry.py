@@ -197,7 +197,7 @@ def in_image(pixels: torch.Tensor, height: int, width: int) -> torch.Tensor:
 
 @dataclass
 class InverseWarpResult:
-    """Output of `inverse_warp`, all on the target pixel grid."""
+    """Output of `inverse_warp` (all on the target pixel grid) and of `sample_source` (on its points' grid)."""
 
     image: torch.Tensor  # [B,C,H,W] source image sampled at the moved target points
     valid: torch.Tensor  # [B,1,H,W] bool: in the source image and in front of its camera
@@ -231,8 +231,6 @@ def inverse_warp(
     tensor([1., 2., 3., 4., 0.])
     """
     dims = check_shape(src_image, "B,C,H,W", "src_image")
-    check_finite("src_image", src_image)
-    B, _, H, W = src_image.shape
     check_shape(tgt_depth, "B,1,H,W", "tgt_depth", dims)
     _check_pose("T_tgt_to_src", T_tgt_to_src, dims)
     points = transform_points(T_tgt_to_src, backproject(tgt_depth, K))
@@ -240,6 +238,33 @@ def inverse_warp(
         check_shape(residual, "B,3,H,W", "residual", dims)
         check_finite("residual", residual)
         points = points + residual
+    return sample_source(src_image, points, K, src_depth, padding_mode)
+
+
+def sample_source(
+    src_image: torch.Tensor,
+    points: torch.Tensor,
+    K: torch.Tensor,
+    src_depth: torch.Tensor | None = None,
+    padding_mode: str = "zeros",
+) -> InverseWarpResult:
+    """Eq. 2's last step: the source image (and depth) sampled at `K X_src`, for any grid of source-camera points.
+
+    src_image [B,C,H,W], points [B,3,h,w] (X_src; h x w need not be the image's size: `inverse_warp` passes its
+    target grid, `box_search.search_z` the box pixels of its candidates), K [B,3,3], src_depth [B,1,H,W]
+    (optional) -> `InverseWarpResult` on the h x w grid.
+
+    >>> K = torch.tensor([[[10.0, 0.0, 2.0], [0.0, 10.0, 2.0], [0.0, 0.0, 1.0]]])
+    >>> image = torch.arange(25.0).view(1, 1, 5, 5)
+    >>> points = torch.tensor([[0.1, 1.0], [0.0, 0.0], [1.0, 1.0]]).view(1, 3, 1, 2)  # x 0.1 and 1.0 at depth 1
+    >>> out = sample_source(image, points, K)
+    >>> out.image.flatten().tolist(), out.valid.flatten().tolist()  # pixel (3, 2); (12, 2) lies outside
+    ([13.0, 0.0], [True, False])
+    """
+    dims = check_shape(src_image, "B,C,H,W", "src_image")
+    check_finite("src_image", src_image)
+    check_shape(points, "B,3,h,w", "points", dims)
+    H, W = src_image.shape[-2:]
     pixels, z = project(points, K)
     grid = pixels_to_grid(pixels, H, W)
     image = F.grid_sample(src_image, grid, mode="bilinear", padding_mode=padding_mode, align_corners=True)

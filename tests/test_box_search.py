@@ -5,9 +5,9 @@ import math
 import pytest
 import torch
 
-from dacsac_lite.box_search import SEARCH_STEPS, candidate_fields, depth_groups, ego_scale, search_z
+from dacsac_lite.box_search import SEARCH_STEPS, candidate_points, depth_groups, ego_scale, row_grid, search_z
 from dacsac_lite.csac_kernels import box_pixels, owned_rows
-from dacsac_lite.geometry import inverse_warp
+from dacsac_lite.geometry import backproject, inverse_warp, sample_source, transform_points
 from dacsac_lite.pipeline import DacsacModel
 
 H, W, Z = 40, 48, 10.0
@@ -31,14 +31,39 @@ def _scene(z_true: float, texture: bool = True):
     return batch, {"depth": torch.stack([D1, D2], 1), "pose": pose}, (source, D1, target, D2, pose[:, 1])
 
 
-def test_candidate_fields_move_each_box_pixel_by_its_x_y_and_each_z():
-    vectors = torch.tensor([[0.5, -0.25, 9.0]])
-    owner = torch.full((2 * 3,), -1)
-    owner[[1, 2]] = 0  # pixels 1 and 2 of a 2 x 3 image belong to box 0
-    fields = candidate_fields(vectors, torch.tensor([-1.0, 2.0]), owner, (1, 3, 2, 3))
-    assert fields.shape == (2, 3, 2, 3)
-    assert fields[1, :, 0, 2].tolist() == [0.5, -0.25, 2.0] and fields[0, :, 0, 1].tolist() == [0.5, -0.25, -1.0]
-    assert fields[:, :, 0, 0].abs().max() == 0 and fields[:, :, 1].abs().max() == 0
+def test_row_grid_lays_the_rows_out_per_image():
+    grid = row_grid(torch.tensor([7, 2, 6, 1]), N=3, HW=3)  # image 2 pixel 1, image 0 pixel 2, image 2 pixel 0, image 0 pixel 1
+    assert grid.image.tolist() == [2, 0, 2, 0] and grid.slot.tolist() == [0, 0, 1, 1]
+    assert grid.pixel.tolist() == [[2, 1], [0, 0], [1, 0]]  # image 1 has no rows: padding only
+    assert row_grid(torch.zeros(0, dtype=torch.long), N=2, HW=4).pixel.shape == (2, 1)
+
+
+def test_candidate_points_move_each_row_by_its_candidates_offset():
+    points = torch.arange(2 * 3 * 4.0).view(2, 3, 4)  # two images of 4 pixels
+    grid = row_grid(torch.tensor([5, 1]), N=2, HW=4)  # image 1 pixel 1, image 0 pixel 1
+    offsets = torch.tensor([[[1.0, 2.0, 3.0], [0.0, 0.0, -1.0]], [[10.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])  # [M=2,Q=2,3]
+    moved = candidate_points(points, offsets, grid)
+    assert moved.shape == (2, 3, 2, 1)
+    assert moved[1, :, 0, 0].tolist() == [13.0 + 1, 17.0 + 2, 21.0 + 3] and moved[1, :, 1, 0].tolist() == [23.0, 17.0, 21.0]
+    assert moved[0, :, 0, 0].tolist() == [1.0, 5.0, 9.0 - 1] and moved[0, :, 1, 0].tolist() == [1.0, 5.0, 9.0]
+
+
+def test_the_box_pixels_warp_as_the_full_image_warps():
+    """The search warps only the box pixels (`sample_source` on the rows): the same samples as `inverse_warp` of
+    the whole image with the candidate's field, at those pixels."""
+    _, _, (I1, D1, I2, D2, T) = _scene(1.0)
+    px = box_pixels([BOX], H, W)
+    rows = px.pixel[owned_rows(px, H * W)]
+    grid = row_grid(rows, 1, H * W)
+    field = torch.zeros(1, 3, H, W)
+    field[0, :, 14:26, 16:30] = torch.tensor([0.3, -0.2, 1.5])[:, None, None]
+    full = inverse_warp(I1, D2, T, K, residual=field, src_depth=D1)
+    points = transform_points(T, backproject(D2, K)).flatten(2)
+    offsets = field.flatten(2)[0, :, rows].T[None]  # [1,Q,3]
+    part = sample_source(I1, candidate_points(points, offsets, grid), K, src_depth=D1)
+    assert torch.allclose(part.image[0, :, 0, grid.slot], full.image.flatten(2)[0, :, rows], atol=1e-6)
+    assert torch.allclose(part.projected_depth[0, 0, 0, grid.slot], full.projected_depth.flatten()[rows], atol=1e-5)
+    assert torch.equal(part.valid[0, 0, 0, grid.slot], full.valid.flatten()[rows])
 
 
 @pytest.mark.parametrize("z_true", [1.0, -1.5])
