@@ -105,7 +105,8 @@ def main(argv: list[str] | None = None) -> dict:
             "boxes": one["boxes"] * batch_size,
         }
         times = time_case(model, batch, repeats, device)
-        row = dict(preset=preset, motion=motion, height=height, width=width, batch=batch_size, frames=3, pairs=4, **times)
+        row = dict(preset=preset, motion=motion, height=height, width=width, batch=batch_size, frames=3, pairs=4,
+                   **times)
         row.update({f"median_{k}": statistics.median(v) for k, v in times.items()})
         rows.append(row)
         print(

@@ -35,6 +35,7 @@ from dacsac_lite.losses import (
     smoothness_loss,
 )
 from dacsac_lite.pipeline import PipelineOutput, _frames, gt_residual_overrides, oracle_overrides
+from dacsac_lite.valuecheck import is_finite_number
 
 LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
 MOTION_NORMALIZATIONS = ("none", "translation")
@@ -105,27 +106,23 @@ class LossOptions:
                 "eps": self.csac_eps, "relative_floor": self.csac_relative_floor}
 
 
-def _finite(x) -> bool:
-    """x is a real number (not a bool), neither NaN nor infinite."""
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")
-
-
 def check_loss_options(o: LossOptions) -> None:
     """Raise ValueError for options no loss can use."""
-    if len(o.gammas) != 2 or not all(_finite(g) and g >= 0 for g in o.gammas) or sum(o.gammas) == 0:
+    if len(o.gammas) != 2 or not all(is_finite_number(g) and g >= 0 for g in o.gammas) or sum(o.gammas) == 0:
         raise ValueError(f"loss.gammas must be two finite numbers >= 0, not both 0, got {o.gammas}")
-    if o.inconsistency_threshold is not None and not (_finite(o.inconsistency_threshold) and o.inconsistency_threshold > 0):
-        raise ValueError(f"loss.inconsistency_threshold must be null or a positive number, got {o.inconsistency_threshold}")
+    threshold = o.inconsistency_threshold
+    if threshold is not None and not (is_finite_number(threshold) and threshold > 0):
+        raise ValueError(f"loss.inconsistency_threshold must be null or a positive number, got {threshold}")
     for name in ("tau", "csac_alpha", "csac_beta", "csac_eps"):
-        if not (_finite(getattr(o, name)) and getattr(o, name) > 0):
+        if not (is_finite_number(getattr(o, name)) and getattr(o, name) > 0):
             raise ValueError(f"loss.{name} must be a positive finite number, got {getattr(o, name)!r}")
-    if not (_finite(o.csac_relative_floor) and o.csac_relative_floor >= 0):
+    if not (is_finite_number(o.csac_relative_floor) and o.csac_relative_floor >= 0):
         raise ValueError(f"loss.csac_relative_floor must be a finite number >= 0, got {o.csac_relative_floor!r}")
-    if not (_finite(o.csac_attract) and o.csac_attract >= 0):
+    if not (is_finite_number(o.csac_attract) and o.csac_attract >= 0):
         raise ValueError(f"loss.csac_attract must be a finite number >= 0, got {o.csac_attract!r}")
     if not (isinstance(o.ssim_window, int) and o.ssim_window >= 3 and o.ssim_window % 2 == 1):
         raise ValueError(f"loss.ssim_window must be an odd int >= 3, got {o.ssim_window!r}")
-    if not all(_finite(b) and b > 0 for b in o.photometric_blur):
+    if not all(is_finite_number(b) and b > 0 for b in o.photometric_blur):
         raise ValueError(f"loss.photometric_blur must list positive standard deviations (pixels), got {o.photometric_blur}")
     if o.motion_normalization not in MOTION_NORMALIZATIONS:
         raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")

@@ -45,7 +45,7 @@ from dacsac_lite.losses import INCONSISTENCY_THRESHOLD, geometric_inconsistency,
 from dacsac_lite.nets import DepthNet, MotionNet
 from dacsac_lite.nets.motion import AttentionMaps
 from dacsac_lite.shapes import check_shape
-from dacsac_lite.valuecheck import check_finite, internal
+from dacsac_lite.valuecheck import check_finite, internal, is_finite_number
 
 OVERRIDE_KEYS = ("depth", "pose", "residual")
 DEFAULT_HEIGHT_PRIOR = 1.5  # metres: a typical car height, Struct2Depth's object class
@@ -229,7 +229,7 @@ def check_box_options(
     """Raise ValueError for box options no model can run (`DacsacModel`'s and a config's `model.*`)."""
     got = f"got rigid_boxes={rigid_boxes}, box_search={box_search}, box_owner={box_owner!r}, search_mask={search_mask}"
     for name, value in (("search_weight", search_weight), ("search_margin", search_margin)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < float("inf"):
+        if not (is_finite_number(value) and value >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     if (search_weight, search_margin) != (GEOMETRIC_WEIGHT, SEARCH_MARGIN) and not box_search:
         raise ValueError(f"search_weight and search_margin set the box search's cost: they need box_search=True; {got}")

@@ -48,3 +48,12 @@ def check_finite(name: str, x: torch.Tensor) -> None:
     """Raise ValueError "`name` contains NaN or inf" where `x` holds one (when `check_values()`)."""
     if check_values() and not torch.isfinite(x).all():
         raise ValueError(f"{name} contains NaN or inf")
+
+
+def is_finite_number(x: object) -> bool:
+    """x is a real Python number (not a bool), neither NaN nor infinite: the test of a numeric option's value.
+
+    >>> [is_finite_number(v) for v in (3, 0.5, True, float("nan"), float("inf"), "1")]
+    [True, True, False, False, False, False]
+    """
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")

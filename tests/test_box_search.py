@@ -32,7 +32,8 @@ def _scene(z_true: float, texture: bool = True):
 
 
 def test_row_grid_lays_the_rows_out_per_image():
-    grid = row_grid(torch.tensor([7, 2, 6, 1]), N=3, HW=3)  # image 2 pixel 1, image 0 pixel 2, image 2 pixel 0, image 0 pixel 1
+    # rows: image 2 pixel 1, image 0 pixel 2, image 2 pixel 0, image 0 pixel 1
+    grid = row_grid(torch.tensor([7, 2, 6, 1]), N=3, HW=3)
     assert grid.image.tolist() == [2, 0, 2, 0] and grid.slot.tolist() == [0, 0, 1, 1]
     assert grid.pixel.tolist() == [[2, 1], [0, 0], [1, 0]]  # image 1 has no rows: padding only
     assert row_grid(torch.zeros(0, dtype=torch.long), N=2, HW=4).pixel.shape == (2, 1)
@@ -44,7 +45,8 @@ def test_candidate_points_move_each_row_by_its_candidates_offset():
     offsets = torch.tensor([[[1.0, 2.0, 3.0], [0.0, 0.0, -1.0]], [[10.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])  # [M=2,Q=2,3]
     moved = candidate_points(points, offsets, grid)
     assert moved.shape == (2, 3, 2, 1)
-    assert moved[1, :, 0, 0].tolist() == [13.0 + 1, 17.0 + 2, 21.0 + 3] and moved[1, :, 1, 0].tolist() == [23.0, 17.0, 21.0]
+    assert moved[1, :, 0, 0].tolist() == [13.0 + 1, 17.0 + 2, 21.0 + 3]
+    assert moved[1, :, 1, 0].tolist() == [23.0, 17.0, 21.0]
     assert moved[0, :, 0, 0].tolist() == [1.0, 5.0, 9.0 - 1] and moved[0, :, 1, 0].tolist() == [1.0, 5.0, 9.0]
 
 
