@@ -29,9 +29,12 @@ phase 2 (no L_mr) then `--steps` of phase 3, as the paper's scheme orders them. 
     python benchmarks/bench_motion_ladder.py --recipe --diagnose runs/ladder/NAME/last.pt  # where the IoU is lost
     python benchmarks/bench_motion_ladder.py --recipe --spread                           # a car's vector on its box?
     python benchmarks/bench_motion_ladder.py --quick                                     # smoke run
+    python benchmarks/bench_motion_ladder.py --rung 3 --recipe --set ... --test runs/ladder/NAME/phase3.pt --test-seed 12  # held out
 
 Writes benchmarks/results/ladder/<name>.json (config overrides, every validation record, s/step, and whether
-the issue's rung-1 or rung-3 targets hold at the last validation, `targets`).
+the issue's rung-1 or rung-3 targets hold at the last validation, `targets`); `--test` writes
+benchmarks/results/ladder/<name>_seed<S>.json (each checkpoint's metrics on 12 streets of seed S, written once
+under out/ladder_test<S>: streets no setting was chosen on).
 `--profile` trains nothing: the objective along the line from no motion to the true field
 (`objective.objective_profile`) and how well its descent direction points at the truth.
 
@@ -546,18 +549,28 @@ found the cars the photometric error must lead. Trained with `model.search_weigh
 The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu foreground's, after the demo's schedule) holds on all three
 seeds, seed 2 by 0.02, and rung 1 keeps its target with the same weights (the demo itself with all of it, its 5
 training streets and 1 validation street, `dacsac-lite demo --set ...`: EPE ratio 0.94, cosine 0.41, IoU 0.56,
-Otsu 0.32, depth AbsRel 0.21, 892 s beside other jobs; its nearest moving car's field points the wrong way).
-The weights 3 and 0.01 were chosen on these validation streets; on 4 fresh streets (seed 11, 24 snippets, the
-phase-3 weights at inference) the EPE ratio / IoU / Otsu are
+Otsu 0.32, depth AbsRel 0.21, 857 s beside other jobs, 699 s of CPU, with the search warping only box pixels;
+its nearest moving car's field points the wrong way).
+The weights 3 and 0.01 were chosen on these validation streets. On held-out streets (`--test`: 12 streets of a
+seed never used to choose a setting, 96 snippets, the phase-3 weights at inference; box alone 0.62 on each) the
+EPE ratio / IoU / Otsu of seeds 0, 1, 2 are
 
-    trained with 3, 0.01 (n3_gw3_s0/1/2), run at 3, 0.01         0.78 0.48 0.30    0.78 0.52 0.33    0.89 0.56 0.32
-      the same weights run at 100, 0.3                           0.89 0.43 0.30    0.78 0.46 0.33    1.03 0.51 0.32
-    trained with the defaults (n3_demo_smaskd_s0, n3_smaskd_s1,
-      n3_demo_smaskd_s2), run at 100, 0.3                        0.96 0.52 0.30    0.85 0.47 0.35    1.00 0.55 0.33
-      the same weights run at 3, 0.01                            0.79 0.56 0.30    0.82 0.48 0.35    0.79 0.55 0.33
+    trained with 3, 0.01 (n3_gw3_s0, n3_gw3_s1, n3_demo_sw3_s2), run at 3, 0.01
+      streets of seed 11                                         0.80 0.50 0.32    0.73 0.53 0.35    0.81 0.52 0.33
+      streets of seed 12                                         0.71 0.52 0.33    0.68 0.52 0.35    0.70 0.54 0.33
+      streets of seed 13                                         0.83 0.53 0.32    0.80 0.53 0.35    0.82 0.52 0.34
+    trained with the defaults (n3_demo_smaskd_s0, n3_smaskd_s1, n3_demo_smaskd_s2), run at 100, 0.3
+      streets of seed 11                                         1.09 0.52 0.32    1.11 0.51 0.36    1.12 0.48 0.34
+      streets of seed 12                                         1.04 0.54 0.33    0.96 0.51 0.37    1.02 0.48 0.35
+      streets of seed 13                                         1.12 0.52 0.33    1.05 0.50 0.37    1.06 0.49 0.35
 
-so the search's weights lower the EPE ratio on every seed there too, and the target holds on two seeds of three
-(seed 2: 0.89); the parked cars move less (static ratio 0.37-0.43, against 0.59-0.68 with the defaults).
+    python benchmarks/bench_motion_ladder.py --rung 3 --recipe --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --set model.box_owner=depth --set model.search_mask=true --set model.search_weight=3 --set model.search_margin=0.01 --test-seed 12 --name test_n3_sw3 --test runs/ladder/n3_gw3_s0/phase3.pt runs/ladder/n3_gw3_s1/phase3.pt runs/ladder/n3_demo_sw3_s2/phase3.pt
+
+so on 36 held-out streets the search's weights take the EPE ratio from 0.96-1.12 to 0.68-0.83 (mean of the three
+street sets 0.78 / 0.74 / 0.78), the IoU stays above the Otsu foreground's everywhere, and the EPE target (<= 0.8)
+holds in 5 of the 9 seed-and-street-set pairs, the others missing it by 0.001-0.03. (An earlier probe on 4 streets of
+seed 11, the first 4 of the 12 above: 0.78 / 0.78 / 0.89.) The parked cars move less (static ratio 0.37-0.43,
+against 0.59-0.68 with the defaults, on the ladder's streets).
 Every validation of the three runs: EPE ratio 0.62-0.91, IoU 0.45-0.56.
 
 Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
@@ -611,6 +624,7 @@ from dacsac_lite.train.validation import csac_at, depth_scale, segmentation_pair
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "synthetic.yaml"
 RESULTS = Path(__file__).resolve().parent / "results" / "ladder"
 TRAIN_SEED, VAL_SEED = 1, 7  # the demo's training streets (its `write_dataset(..., seed + 1)`), unseen ones
+TEST_STREETS, TEST_SNIPPETS = 12, 96  # `--test`: held-out streets of a seed no setting was chosen on, snippets scored
 ORACLE = {1: ["depth", "pose"], 2: ["pose"], 3: []}
 SIZE_BINS = ((0, 50), (50, 150), (150, 400), (400, None))  # `diagnose`'s car sizes, pixels at 208 x 64
 # the motion recipe of the table below (each a departure, a named option; configs/synthetic.yaml keeps the paper's)
@@ -627,6 +641,22 @@ def write_ladder_data(root: Path, train: int = 6, val: int = 4, frames: int = 20
     fmt.write_split(root, "train", names)
     fmt.write_split(root, "val", names_val)
     return root
+
+
+def write_test_data(root: Path, seed: int, streets: int = TEST_STREETS, frames: int = 20, size=(64, 208)) -> Path:
+    """`streets` streets of `seed` as the validation split of their own root (the train split lists them too)."""
+    if not (root / "val.txt").exists():
+        names = write_dataset(root, streets, frames, *size, seed=seed, progress=False)
+        fmt.write_split(root, "train", names)
+        fmt.write_split(root, "val", names)
+    return root
+
+
+def test(rung: int, checkpoint: Path, root: Path, out: Path, overrides: list[str]) -> dict:
+    """The validation metrics of trained weights on held-out streets (`write_test_data`), `TEST_SNIPPETS` snippets."""
+    cfg = rung_config(rung, root, out / "test", {3: 1}, 1, [*overrides, f"train.val_snippets={TEST_SNIPPETS}"])
+    trainer = Trainer(cfg, init=checkpoint)
+    return validate(trainer.model, trainer.validation_batches(), oracle=cfg.train.oracle, options=cfg.loss)
 
 
 def rung_config(rung: int, root: Path, out: Path, motion: dict[int, int], every: int, overrides: list[str]):
@@ -909,6 +939,9 @@ def main() -> None:
     parser.add_argument("--profile-phase", type=int, choices=[2, 3], default=3, help="whose weights --profile uses")
     parser.add_argument("--spread", action="store_true",
                         help="no training: L_p and L_g of no motion, the truth, and the truth spread over each car's box")
+    parser.add_argument("--test", type=Path, nargs="+", default=None, metavar="CKPT",
+                        help="no training: these rung-N checkpoints on held-out streets (--test-seed) and the targets")
+    parser.add_argument("--test-seed", type=int, default=12, help="seed of --test's streets (never used to choose a setting)")
     parser.add_argument("--diagnose", type=Path, default=None, metavar="CKPT",
                         help="no training: where this rung-N checkpoint loses the moving IoU (see `diagnose`)")
     args = parser.parse_args()
@@ -932,6 +965,20 @@ def main() -> None:
     if args.spread:
         for name, row in spread(args.data, args.out, args.set).items():
             print(f"{name:>10}  " + "  ".join(f"L_{k} {v:.5f}" for k, v in row.items()))
+        return
+    if args.test:
+        root = write_test_data(args.data.parent / f"ladder_test{args.test_seed}", args.test_seed)
+        rows = {}
+        for checkpoint in args.test:
+            record = rows[str(checkpoint)] = test(args.rung, checkpoint, root, args.out, args.set)
+            verdict = ", ".join(f"{k} {'holds' if ok else 'FAILS'}" for k, ok in targets(args.rung, record).items())
+            print(f"{checkpoint}: EPE ratio {record['motion_epe_ratio']:.3f}, cosine {record['motion_cosine']:.3f}, "
+                  f"IoU {record['motion_iou']:.3f} (Otsu {record['motion_iou_otsu']:.3f}, box {record['motion_iou_box']:.3f}),"
+                  f" depth AbsRel {record.get('abs_rel', float('nan')):.3f}; {verdict}", flush=True)
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        path = RESULTS / f"{args.name or f'test_rung{args.rung}'}_seed{args.test_seed}.json"
+        path.write_text(json.dumps({"rung": args.rung, "test_seed": args.test_seed, "overrides": args.set, "rows": rows}, indent=1))
+        print(f"wrote {path}")
         return
     if args.diagnose:
         cfg = rung_config(args.rung or 1, args.data, args.out / "diagnose", {3: 1}, 1, args.set)

@@ -19,9 +19,10 @@
 # The full pipeline needs the search to trust the image more than the depth it has learned (add
 # --set model.search_weight=3 --set model.search_margin=0.01): in the demo's schedule on the ladder's 24 training and
 # 4 validation streets 0.62-0.78 and 0.50-0.53 on three seeds of three (Otsu foreground 0.34-0.37; with the search's
-# defaults 0.78, 0.78, 0.94; bench_motion_ladder.py); on 4 fresh validation streets 0.78, 0.78, 0.89 (defaults 0.96,
-# 0.85, 1.00). The demo itself with all of it (`dacsac-lite demo --set ...`, 5 training streets, 1 validation
-# street): EPE ratio 0.94, IoU 0.56 (Otsu 0.32), depth AbsRel 0.21, 892 s.
+# defaults 0.78, 0.78, 0.94; bench_motion_ladder.py); on 36 held-out streets (`--test`, seeds 11-13) 0.68-0.83, the
+# mean of the three sets 0.78, 0.74, 0.78 (defaults 0.96-1.12). The demo itself with all of it (`dacsac-lite demo
+# --set ...`, 5 training streets, 1 validation street): EPE ratio 0.94, IoU 0.56 (Otsu 0.32), depth AbsRel 0.21,
+# 857 s beside two other jobs (699 s of CPU).
 # Standalone (write the data first, at the same resolution so nothing is resized):
 #   dacsac-lite synth --out out/synthetic --sequences 6 --frames 20 --height 64 --width 208 --seed 1
 #   dacsac-lite train --config configs/synthetic.yaml
