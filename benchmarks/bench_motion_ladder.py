@@ -510,6 +510,10 @@ numbers after phase 3):
       seed 0 (n3_hfg_s0)                                    0.315 / 0.772    phase 2: 1.19 -0.01 0.53, phase 3: 0.87 0.37 0.50 (Otsu 0.31)
     ... + lambda_h 1.0 in phases 1 and 3 (n3_hfg_h1_s2)     0.343 / 0.768    phase 2: 0.98 0.16 0.50, phase 3: 1.03 0.07 0.48
     train.epochs [4, 2, 2] (200 + 100 + 100; n3_smaskd_422_s2) 0.294 / 0.790  phase 2: 0.97 0.22 0.50, phase 3: 0.87 0.37 0.50 (Otsu 0.33)
+    train.lr 1e-3 (p1lr1e3_s2, phase 1 only)                0.408 / 0.514 at step 50, 0.528 / 0.520 at 100, 0.692 / 1.114 at 150 (stopped)
+    phase 1 for 750 steps (p1long_s2)                       0.252 / 0.801 at 500, 0.240 / 0.791 at 750; at 500 the cars still
+                                                            1.36 / 1.44 / 1.69 x too far (parked / approaching / receding)
+    (the last two: phase 1 alone, `Trainer(rung_config(3, data, out, {1: steps, 2: 0}, 50, RECIPE + [...])).fit()`)
 
 `loss.height_depth` foreground (a departure, off) takes L_h's object depth from the box's Otsu foreground instead
 of every box pixel: at the true depth the box mean is a median 1.10 x f_y H / h on the ladder's streets (road and
