@@ -217,16 +217,20 @@ def residual_trained(ckpt: dict, cfg: Config) -> bool:
 def predict(model: DacsacModel, frames: Frames, residual_enabled: bool, device: torch.device) -> Predictions:
     """Depth of every frame; ego-motion, residual field and (with boxes) CSAC inliers of every pair (t, t+1).
 
-    Frames and pairs go through the networks `CHUNK` at a time (pairs stacked along the batch).
+    Frames and pairs go through the networks `CHUNK` at a time (pairs stacked along the batch). The boxes go
+    into the model's batch too: a model whose field lives in the boxes (`residual_in_boxes`, `rigid_boxes`)
+    moves nothing outside them, so without boxes its residual field is zero.
     """
     T = len(frames.names)
+    frame_boxes = frames.boxes if frames.boxes is not None else [torch.zeros(0, 4) for _ in frames.names]
     images = frames.images.to(device)
     depth = torch.cat([model.depth_net(images[i : i + CHUNK]) for i in range(0, T, CHUNK)])
     K = frames.K.to(device)
     ego, residual, inliers, moving = [], [], [], []
     for t0 in range(0, T - 1, CHUNK):
         ts = range(t0, min(t0 + CHUNK, T - 1))
-        batch = {"images": torch.stack([images[t : t + 2] for t in ts]), "K": K.expand(len(ts), 3, 3)}
+        batch = {"images": torch.stack([images[t : t + 2] for t in ts]), "K": K.expand(len(ts), 3, 3),
+                 "boxes": [[frame_boxes[t].to(device), frame_boxes[t + 1].to(device)] for t in ts]}
         pair_depth = torch.stack([depth[t : t + 2] for t in ts])
         # the depths computed above go in as the depth override: DepthNet does not run twice per frame
         out = model(batch, residual_enabled=residual_enabled, overrides={"depth": pair_depth}, pairs=[(1, 0)])
@@ -234,8 +238,7 @@ def predict(model: DacsacModel, frames: Frames, residual_enabled: bool, device: 
         ego.append(pair.T_2_to_1)  # ego(I_t, D_t, I_t+1, D_t+1) = T_{t->t+1}
         residual.append(pair.residual)
         if frames.boxes is not None:
-            boxes = [frames.boxes[t].to(device) for t in ts]
-            result = segment(pair.residual, pair_depth[:, 0], boxes)
+            result = segment(pair.residual, pair_depth[:, 0], [b[0] for b in batch["boxes"]])
             inliers.append(result.inlier_map)
             moving.append(motion_segmentation(result))
     return Predictions(
@@ -412,6 +415,8 @@ def run_infer(
     frames = load_frames(input_path, (cfg.data.height, cfg.data.width), K_file, boxes, max_frames)
     if residual and not trained:
         print("the checkpoint never trained the residual branch (phase 1 only): residual motion set to zero")
+    elif residual and boxes is None and (model.residual_in_boxes or model.rigid_boxes):
+        print("this model's residual motion lives in the detection boxes and no --boxes were given: it is zero")
     print(f"{len(frames.names)} frames of {frames.input_size[1]}x{frames.input_size[0]} -> network "
           f"{cfg.data.width}x{cfg.data.height}; K from {frames.K_source}; boxes: {'yes' if boxes else 'no'}")
     pred = predict(model, frames, residual and trained, dev)

@@ -162,3 +162,23 @@ def test_bad_fps_and_max_frames_are_refused_before_anything_is_written(ckpt, tmp
     with pytest.raises(ValueError, match="max_frames must be a positive integer"):
         infer.run_infer(ckpt, SEQ, tmp_path / "out", max_frames=-1)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_model_whose_field_lives_in_the_boxes_moves_only_their_pixels(tmp_path, capsys):
+    torch.manual_seed(0)
+    box_options = ["model.rigid_boxes=true", "model.motion_mask=true", "model.box_search=true",
+                   "model.box_owner=depth", "model.search_mask=true", "model.search_weight=3", "model.search_margin=0.01"]
+    cfg = load_config(None, ["model.preset=lite", f"data.height={NET_H}", f"data.width={NET_W}", *box_options])
+    path = save_checkpoint(tmp_path / "boxes.pt", cfg, build_model(cfg))
+    frames = infer.load_frames(SEQ, (NET_H, NET_W), box_dir=SEQ / "boxes", max_frames=FRAMES)
+    model, _ = infer.model_from_checkpoint(infer.load_checkpoint(path), torch.device("cpu"))
+    pred = infer.predict(model, frames, residual_enabled=True, device=torch.device("cpu"))
+    inside = torch.zeros(FRAMES - 1, NET_H, NET_W, dtype=torch.bool)
+    for t in range(FRAMES - 1):
+        for x0, y0, x1, y1 in frames.boxes[t].tolist():
+            inside[t, int(y0) : int(y1) + 2, int(x0) : int(x1) + 2] = True
+    moved = pred.residual.norm(dim=1) > 0
+    assert moved.any() and not (moved & ~inside).any()  # the search moves some box pixels, nothing outside a box
+    summary = infer.run_infer(path, SEQ, tmp_path / "out", max_frames=FRAMES)  # no boxes: no object motion
+    assert "no --boxes were given: it is zero" in capsys.readouterr().out
+    assert summary["residual_enabled"] and not np.load(tmp_path / "out" / "predictions.npz")["residual"].any()
