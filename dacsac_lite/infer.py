@@ -61,6 +61,7 @@ from dacsac_lite.data.boxes import crop_boxes, read_detections
 from dacsac_lite.data.folders import resize_item
 from dacsac_lite.data.synthetic import kitti_intrinsics
 from dacsac_lite.eval.odometry import chain_relative_poses, write_pose_file
+from dacsac_lite.objective import LossOptions
 from dacsac_lite.pipeline import DacsacModel, segment
 from dacsac_lite.train.checkpoint import load_checkpoint
 from dacsac_lite.train.config import Config
@@ -214,12 +215,15 @@ def residual_trained(ckpt: dict, cfg: Config) -> bool:
 
 
 @torch.no_grad()
-def predict(model: DacsacModel, frames: Frames, residual_enabled: bool, device: torch.device) -> Predictions:
+def predict(
+    model: DacsacModel, frames: Frames, residual_enabled: bool, device: torch.device, options: LossOptions | None = None
+) -> Predictions:
     """Depth of every frame; ego-motion, residual field and (with boxes) CSAC inliers of every pair (t, t+1).
 
     Frames and pairs go through the networks `CHUNK` at a time (pairs stacked along the batch). The boxes go
     into the model's batch too: a model whose field lives in the boxes (`residual_in_boxes`, `rigid_boxes`)
-    moves nothing outside them, so without boxes its residual field is zero.
+    moves nothing outside them, so without boxes its residual field is zero. `options`: the run's loss
+    options, for CSAC's settings (the paper's when None).
     """
     T = len(frames.names)
     frame_boxes = frames.boxes if frames.boxes is not None else [torch.zeros(0, 4) for _ in frames.names]
@@ -238,7 +242,8 @@ def predict(model: DacsacModel, frames: Frames, residual_enabled: bool, device: 
         ego.append(pair.T_2_to_1)  # ego(I_t, D_t, I_t+1, D_t+1) = T_{t->t+1}
         residual.append(pair.residual)
         if frames.boxes is not None:
-            result = segment(pair.residual, pair_depth[:, 0], [b[0] for b in batch["boxes"]])
+            result = segment(pair.residual, pair_depth[:, 0], [b[0] for b in batch["boxes"]],
+                             **(options or LossOptions()).csac_options())
             inliers.append(result.inlier_map)
             moving.append(motion_segmentation(result))
     return Predictions(
@@ -419,7 +424,7 @@ def run_infer(
         print("this model's residual motion lives in the detection boxes and no --boxes were given: it is zero")
     print(f"{len(frames.names)} frames of {frames.input_size[1]}x{frames.input_size[0]} -> network "
           f"{cfg.data.width}x{cfg.data.height}; K from {frames.K_source}; boxes: {'yes' if boxes else 'no'}")
-    pred = predict(model, frames, residual and trained, dev)
+    pred = predict(model, frames, residual and trained, dev, cfg.loss)
     info = {"checkpoint": str(checkpoint), "input": str(input_path), "preset": cfg.model.preset}
     summary = write_outputs(frames, pred, Path(out), video, fps, info)
     print(f"wrote {out}: {', '.join(summary['files'])}, depth/, motion/" + (", inliers/" if boxes else ""))
