@@ -140,17 +140,34 @@ def test_errors_name_the_file_or_the_override(tmp_path):
         load_config(bad, ["train.lr=.inf"])
 
 
+# The config and fingerprints stored in the first shipped synthetic_lite.pt (git history), saved before
+# `model.refine_channels` and the box options existed.
+OLD_CHECKPOINT = {
+    "config": {
+        "data": {"root": "out/pretrain_data", "train_split": "train", "val_split": "val", "height": 64, "width": 208,
+                 "snippet_length": 3, "augment": True, "box_margin": 0.1, "num_workers": 0},
+        "model": {"preset": "lite", "dam_position": "last", "shared_encoder": True, "imagenet_weights": None,
+                  "inverse_consistent_ego": True},
+        "loss": {"weights": {}},
+        "train": {"phases": [1, 2, 3], "epochs": [10, 4, 4], "samples_per_epoch": 200, "batch_size": 4, "lr": 0.0005,
+                  "betas": [0.9, 0.999], "grad_clip": 0.0, "seed": 0, "device": "auto", "num_threads": 1, "bf16": False,
+                  "out_dir": "runs/pretrained", "val_every": 0, "val_snippets": 16, "checkpoint_every": 0, "log_every": 1,
+                  "progress": False},
+    },
+    "model_fingerprint": "cd63187d3e2a7a0d",
+    "run_fingerprint": "d76dd6acb04b1eae",
+}
+
+
 def test_a_field_added_later_keeps_old_checkpoints_loadable():
     """A checkpoint saved before `model.refine_channels` existed keeps its fingerprint at the field's old value."""
-    from dacsac_lite.train.checkpoint import load_checkpoint
     from dacsac_lite.train.config import from_dict
 
-    ckpt = load_checkpoint(Path(__file__).resolve().parents[1] / "data_samples" / "checkpoints" / "synthetic_lite.pt")
-    assert "refine_channels" not in ckpt["config"]["model"]
+    ckpt = OLD_CHECKPOINT
     cfg = from_dict(ckpt["config"])
     assert cfg.model.refine_channels == 4
     assert model_fingerprint(cfg) == model_fingerprint(ckpt["config"]) == ckpt["model_fingerprint"]
-    assert run_fingerprint(cfg) == run_fingerprint(ckpt["config"])
+    assert run_fingerprint(cfg) == run_fingerprint(ckpt["config"]) == ckpt["run_fingerprint"]
     assert config_differences(ckpt["config"], cfg) == []
     wide = from_dict({**ckpt["config"], "model": {**ckpt["config"]["model"], "refine_channels": 32}})
     assert model_fingerprint(wide) != model_fingerprint(ckpt["config"])
