@@ -12,7 +12,8 @@ CPU preset's resolution (`configs/synthetic.yaml`), the three training phases of
 on its validation sequences (`DIR/metrics.json`: depth AbsRel against a constant depth under the same
 median scaling; residual-motion EPE on the moving cars and its ratio to a zero field's; moving-car IoU of
 the CSAC inliers next to the box-alone, Otsu-foreground and true-field baselines, `train.validation`), `DIR/report.png` (inputs, depth, residual motion and CSAC
-inliers next to the ground truth) and `DIR/checkpoint.pt` (weights; the full run is in `DIR/train/`).
+inliers next to the ground truth, beside the shipped reference checkpoint's on the same snippet, whose metrics on
+the same validation snippets go into `metrics.json` under "reference") and `DIR/checkpoint.pt` (weights; the full run is in `DIR/train/`).
 """
 
 from __future__ import annotations
@@ -32,13 +33,16 @@ from dacsac_lite.cli import positive_int
 from dacsac_lite.data.synthetic import SyntheticSequence, render_sequence, sequence_seed, write_dataset
 from dacsac_lite.geometry import forward_warp, inverse_warp, invert_pose
 from dacsac_lite.outputs import check_empty
+from dacsac_lite.pipeline import DacsacModel
 from dacsac_lite.train.checkpoint import save_checkpoint
-from dacsac_lite.train.config import load_config
+from dacsac_lite.train.config import Config, load_config
 from dacsac_lite.train.report import plot_report, predict_snippet
-from dacsac_lite.train.trainer import Trainer
+from dacsac_lite.train.trainer import Trainer, load_trained_model
 from dacsac_lite.train.validation import evenly_spaced_batches, validate
 
 DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "synthetic.yaml"
+# the reference model (issue "a reference model"): shown beside the demo's own when it exists at the demo's size
+REFERENCE_CHECKPOINT = Path(__file__).resolve().parents[1] / "data_samples" / "checkpoints" / "synthetic_lite.pt"
 TRAIN_SEQUENCES, TRAIN_FRAMES = 6, 20
 
 
@@ -150,10 +154,13 @@ def train_demo(
     sequences: int = TRAIN_SEQUENCES,
     frames: int = TRAIN_FRAMES,
     overrides: list[str] | None = None,
+    reference: Path | None = REFERENCE_CHECKPOINT,
 ) -> dict:
     """Synthetic data at the CPU preset's size, the three phases, evaluation; writes metrics.json, report.png, checkpoint.pt.
 
     `overrides` are `section.key=value` changes of `configs/synthetic.yaml` (e.g. smaller settings for tests).
+    `reference`: a trained checkpoint scored on the same validation snippets (`metrics["reference"]`) and drawn
+    beside the demo's model in report.png; skipped when missing or trained at another image size.
     """
     out = Path(out)
     start = time.perf_counter()
@@ -163,13 +170,21 @@ def train_demo(
     trainer = Trainer(cfg)
     trainer.fit()
     model = trainer.model
-    metrics = validate(model, evenly_spaced_batches(trainer.val_set, 0, cfg.train.batch_size), options=cfg.loss)
+    val_batches = evenly_spaced_batches(trainer.val_set, 0, cfg.train.batch_size)
+    metrics = validate(model, val_batches, options=cfg.loss)
     shown = max(range(len(trainer.val_set)), key=lambda i: int(trainer.val_set[i]["gt_moving"][cfg.data.snippet_length // 2].sum()))
     snippet = next(iter(evenly_spaced_batches(torch.utils.data.Subset(trainer.val_set, [shown]), 0, 1)))
-    plot_report(predict_snippet(model, snippet, options=cfg.loss), "after the three phases (validation snippet)",
-                out / "report.png")
+    preds = {"this demo's model": predict_snippet(model, snippet, options=cfg.loss)}
+    ref = load_reference(reference, cfg)
+    if ref is not None:
+        ref_model, ref_cfg = ref
+        metrics_ref = validate(ref_model, val_batches, options=ref_cfg.loss)
+        preds["reference checkpoint"] = predict_snippet(ref_model, snippet, options=ref_cfg.loss)
+    plot_report(preds, "after the three phases (validation snippet)", out / "report.png")
     save_checkpoint(out / "checkpoint.pt", cfg, model)
     metrics.update(steps=trainer.progress["global_step"], wall_time_s=round(time.perf_counter() - start, 1))
+    if ref is not None:
+        metrics["reference"] = {"checkpoint": str(reference), **metrics_ref}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     print("after phases 1-3, validation sequences:")
     print(f"  depth AbsRel {metrics['abs_rel']:.3f} (objects {metrics['abs_rel_obj']:.3f}); "
@@ -179,8 +194,24 @@ def train_demo(
           f"cosine {m['motion_cosine']}; static pixels in the boxes move {m['motion_static_ratio']} x the cars' speed")
     print(f"  moving-car IoU {m['motion_iou']} (box alone {m['motion_iou_box']}, Otsu foreground {m['motion_iou_otsu']}, "
           f"CSAC on the true field {m['motion_iou_true']}); {metrics['steps']} steps, {metrics['wall_time_s']:.0f} s")
+    if ref is not None:
+        r = metrics["reference"]
+        print(f"  the reference checkpoint on the same snippets: AbsRel {r['abs_rel']:.3f}, EPE ratio "
+              f"{r['motion_epe_ratio']:.3f}, moving-car IoU {r['motion_iou']:.3f}")
     print(f"wrote {out / 'metrics.json'}, {out / 'report.png'}, {out / 'checkpoint.pt'}")
     return metrics
+
+
+def load_reference(path: Path | None, cfg: Config) -> tuple[DacsacModel, Config] | None:
+    """The reference checkpoint's (model, config) when `path` exists and was trained at `cfg`'s image size."""
+    if path is None or not Path(path).is_file():
+        return None
+    model, ref_cfg = load_trained_model(path)
+    if (ref_cfg.data.height, ref_cfg.data.width) != (cfg.data.height, cfg.data.width):
+        print(f"the reference checkpoint {path} was trained at {ref_cfg.data.width}x{ref_cfg.data.height}, "
+              f"the demo runs at {cfg.data.width}x{cfg.data.height}: not shown")
+        return None
+    return model, ref_cfg
 
 
 DEMO_OUTPUTS = frozenset({"data", "ground_truth.png", "warps.png", "train_data", "train", "report.png", "checkpoint.pt",

@@ -14,8 +14,10 @@ import torch
 
 from dacsac_lite import cli
 from dacsac_lite.data import format as fmt
-from dacsac_lite.demo import train_demo
-from dacsac_lite.train.checkpoint import load_checkpoint
+from dacsac_lite.demo import DEMO_CONFIG, REFERENCE_CHECKPOINT, load_reference, train_demo
+from dacsac_lite.train.checkpoint import load_checkpoint, save_checkpoint
+from dacsac_lite.train.config import load_config
+from dacsac_lite.train.trainer import build_model
 from dacsac_lite.train.runlog import read_log
 
 TINY = [
@@ -29,7 +31,10 @@ TINY = [
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     threads = torch.get_num_threads()
-    train_demo(out, seed=0, progress=False, sequences=2, frames=5, overrides=TINY)
+    torch.manual_seed(0)
+    cfg = load_config(DEMO_CONFIG, TINY)
+    reference = save_checkpoint(tmp_path_factory.mktemp("ref") / "reference.pt", cfg, build_model(cfg))  # untrained
+    train_demo(out, seed=0, progress=False, sequences=2, frames=5, overrides=TINY, reference=reference)
     torch.set_num_threads(threads)
     return out
 
@@ -68,3 +73,19 @@ def test_report_checkpoint_and_pictures(demo):
     ckpt = load_checkpoint(demo / "checkpoint.pt")
     assert "progress" not in ckpt and ckpt["config"]["model"]["preset"] == "lite"
     assert (demo / "train" / "phase3.pt").is_file()
+
+
+def test_the_reference_is_scored_on_the_same_snippets_and_drawn_beside(demo):
+    metrics = json.loads((demo / "metrics.json").read_text())
+    ref = metrics["reference"]
+    assert ref["checkpoint"].endswith("reference.pt")
+    assert ref["abs_rel_constant"] == metrics["abs_rel_constant"]  # the same snippets, the same ground truth
+    assert ref["motion_iou_box"] == metrics["motion_iou_box"] and ref["abs_rel"] != metrics["abs_rel"]
+    assert fmt.read_image(demo / "report.png").shape[1] > 1500  # three columns: demo, reference, ground truth
+
+
+@pytest.mark.skipif(not REFERENCE_CHECKPOINT.is_file(), reason="no shipped reference checkpoint")
+def test_a_reference_of_another_size_is_not_shown(capsys):
+    assert load_reference(REFERENCE_CHECKPOINT, load_config(DEMO_CONFIG, TINY)) is None
+    assert "not shown" in capsys.readouterr().out
+    assert load_reference(None, load_config(DEMO_CONFIG, TINY)) is None

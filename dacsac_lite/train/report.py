@@ -3,7 +3,9 @@
 Rows: the inputs (target with its boxes, source), depth (prediction median-scaled to the ground truth,
 and the ground truth), residual motion of the pair source -> target (x-z plane; each field at full colour at its
 largest norm, with the colour key), and motion segmentation (CSAC inlier scores of the best foreground
-hypothesis, §4.4, with their colour bar, and the moving cars).
+hypothesis, §4.4, with their colour bar, and the moving cars). Columns: one per model (several models side
+by side on the same snippet, as the demo shows its own model next to the reference checkpoint), then the
+ground truth.
 """
 
 from __future__ import annotations
@@ -71,24 +73,36 @@ def predict_snippet(
     )
 
 
-def plot_report(pred: SnippetPrediction, title: str = "", path: str | Path | None = None) -> Figure:
-    """The 4 x 2 picture of the module docstring; saved to `path` when given."""
-    fig = Figure(figsize=(11, 6.6))
-    ax = fig.subplots(4, 2)
-    viz.show_image(ax[0, 0], pred.target_image, f"target, {len(pred.boxes)} boxes")
-    viz.draw_boxes(ax[0, 0], pred.boxes)
-    viz.show_image(ax[0, 1], pred.source_image, "source")
-    vmax = viz.depth_range(pred.gt_depth)[1]
-    viz.show_depth(ax[1, 0], pred.depth, "predicted depth (median-scaled)", vmax=vmax)
-    viz.show_depth(ax[1, 1], pred.gt_depth, "ground-truth depth", vmax=vmax)
-    for col, (field, name) in enumerate(((pred.residual, "predicted"), (pred.gt_residual, "ground-truth"))):
-        viz.show_motion(ax[2, col], field, f"{name} residual motion", plane="xz")
-    viz.show_image(ax[3, 0], viz.overlay_mask(pred.target_image, pred.inliers[0]),
-                   f"CSAC inliers (segmentation IoU {pred.motion_iou:.2f})")
-    viz.add_colorbar(ax[3, 0], viz.overlay_colormap(), 0.0, 1.0, "inlier score")
-    viz.show_image(ax[3, 1], viz.overlay_mask(pred.target_image, pred.gt_moving[0].float()), "moving cars (ground truth)")
-    ax[3, 1].legend(handles=[Patch(color=viz.overlay_colormap()(1.0), label="moving")], loc="upper left",
-                    bbox_to_anchor=(1.0, 1.0), fontsize=9, frameon=False)
+def plot_report(
+    preds: SnippetPrediction | Mapping[str, SnippetPrediction], title: str = "", path: str | Path | None = None
+) -> Figure:
+    """The picture of the module docstring: one column per model (`preds`: one prediction, or several by name,
+    all of the same snippet) and the ground truth in the last column; saved to `path` when given."""
+    preds = {"predicted": preds} if isinstance(preds, SnippetPrediction) else dict(preds)
+    if not preds:
+        raise ValueError("plot_report needs at least one prediction")
+    first = next(iter(preds.values()))
+    cols = len(preds) + 1
+    fig = Figure(figsize=(5.5 * cols, 6.6))
+    ax = fig.subplots(4, cols)
+    viz.show_image(ax[0, 0], first.target_image, f"target, {len(first.boxes)} boxes")
+    viz.draw_boxes(ax[0, 0], first.boxes)
+    viz.show_image(ax[0, cols - 1], first.source_image, "source")
+    for a in ax[0, 1 : cols - 1]:
+        a.axis("off")
+    vmax = viz.depth_range(first.gt_depth)[1]
+    for col, (name, pred) in enumerate(preds.items()):
+        viz.show_depth(ax[1, col], pred.depth, f"{name} depth (median-scaled)", vmax=vmax)
+        viz.show_motion(ax[2, col], pred.residual, f"{name} residual motion", plane="xz")
+        viz.show_image(ax[3, col], viz.overlay_mask(pred.target_image, pred.inliers[0]),
+                       f"{name}: CSAC inliers (segmentation IoU {pred.motion_iou:.2f})")
+    viz.add_colorbar(ax[3, cols - 2], viz.overlay_colormap(), 0.0, 1.0, "inlier score")
+    viz.show_depth(ax[1, cols - 1], first.gt_depth, "ground-truth depth", vmax=vmax)
+    viz.show_motion(ax[2, cols - 1], first.gt_residual, "ground-truth residual motion", plane="xz")
+    viz.show_image(ax[3, cols - 1], viz.overlay_mask(first.target_image, first.gt_moving[0].float()),
+                   "moving cars (ground truth)")
+    ax[3, cols - 1].legend(handles=[Patch(color=viz.overlay_colormap()(1.0), label="moving")], loc="upper left",
+                           bbox_to_anchor=(1.0, 1.0), fontsize=9, frameon=False)
     if title:
         fig.suptitle(title, fontsize=12)
     fig.tight_layout()
