@@ -44,6 +44,38 @@ within spread (-0.052, 0.057); L_mr raises the moving IoU (+0.022, spread 0.011:
 against 0.618 for the box alone, and the EPE ratio stays at 1 (within spread): the field is not learned in
 this budget (the oracle ladder, bench_motion_ladder.py), so no claim about CSAC's segmentation is tested here.
 
+With the oracle ladder's rung-3 recipe (chapter 06, `configs/reference.yaml`'s departures: one motion per box,
+its motion along the optical axis and its mask from the search), the same data, schedule and seeds, 1856 s on
+the 2-core CPU beside one other training job:
+
+    python benchmarks/bench_ablation.py --data out/ladder_data --out runs/ablation_r3 --seeds 3 \
+        --results benchmarks/results/ablation_rung3.json --set loss.weights.phase2.mp=0.17 \
+        --set loss.weights.phase2.g=30 --set loss.csac_relative_floor=0.3 --set model.residual_in_boxes=true \
+        --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true \
+        --set model.box_owner=depth --set model.search_mask=true --set model.search_weight=3 \
+        --set model.search_margin=0.01
+
+    model  DAM CSAC   p1 all         p1 obj         p3 all         p3 obj         (constant depth 0.571)
+    A1     -   -      0.295+-0.020   0.719+-0.075   0.272+-0.006   0.704+-0.070
+    A2     -   x      0.295+-0.020   0.719+-0.075   0.270+-0.005   0.707+-0.059
+    A3     x   -      0.320+-0.043   0.650+-0.035   0.284+-0.019   0.631+-0.045
+    A4     x   x      0.320+-0.043   0.650+-0.035   0.285+-0.022   0.650+-0.041
+
+    Table 5       moving IoU     EPE ratio      cosine         box alone      Otsu fg        CSAC on the true field
+    A1            0.527+-0.021   0.685+-0.050   0.63+-0.03
+    A2            0.525+-0.012   0.695+-0.043   0.62+-0.03
+    A3 (L_mr off) 0.531+-0.017   0.709+-0.022   0.54+-0.05     0.618+-0.001   0.342+-0.021   0.642+-0.021
+    A4 (L_mr on)  0.525+-0.020   0.705+-0.018   0.54+-0.03     0.618+-0.001   0.342+-0.021   0.637+-0.027
+
+Verdicts: the field is learned now (EPE ratio 0.69-0.71 in every model, IoU 0.53 against the Otsu foreground's
+0.34), and the paper's L_mr claim does *not* hold: with L_mr the moving IoU is 0.006 lower (spread 0.003:
+"reversed", by a hair) and the EPE ratio the same (within spread). In this recipe the search makes each box's mask
+(0 or 1) and its motion along the optical axis, so the field CSAC's loss could sharpen is already one vector per
+box, and Eq. 5 only has v_x and v_y left to move. DAM on the cars' depth holds (A3 vs A1 +0.073, spread 0.057),
+A4 vs A2 on the cars is at the spread (+0.057, 0.059); CSAC on all pixels holds without DAM by a hair (A2 vs A1
++0.002, spread 0.002) and on the cars with DAM is reversed (A4 vs A3 -0.019, spread 0.004); every other
+comparison is within the spread. The paper's Table 3 ordering (A4 best) is not reproduced: A3 is best on the cars.
+
 Earlier single-seed run (the one-box-per-car world, longer phases) -- run as:
     dacsac-lite synth --out out/pretrain_data --sequences 10 --frames 30 --height 64 --width 208 --seed 7
     python benchmarks/bench_ablation.py --data out/pretrain_data --out runs/ablation --set "train.epochs=[10,4,4]"
