@@ -37,12 +37,16 @@ def dataset(tmp_path_factory):
 def test_ground_truth_scores_perfectly_and_constant_depth_by_hand(dataset):
     metrics = validate(TruthModel(), evenly_spaced_batches(dataset, 0, 2))
     assert metrics["abs_rel"] < 1e-6 and metrics["abs_rel_obj"] < 1e-6 and metrics["a1"] == 1.0
-    want = []
+    want, want_obj = [], []
     for i in range(len(dataset)):
         gt = dataset[i]["gt_depth"][1, 0].numpy().astype(np.float64)
-        gt = gt[(gt > 1e-3) & (gt < 80)]
-        want.append(np.mean(np.abs(np.median(gt) - gt) / gt))  # constant depth, median-scaled: median(gt) everywhere
+        seen = (gt > 1e-3) & (gt < 80)
+        car = seen & (dataset[i]["gt_instance"][1, 0].numpy() > 0)
+        scale = np.median(gt[seen])  # constant depth, median-scaled over the whole image: median(gt) everywhere
+        want.append(np.mean(np.abs(scale - gt[seen]) / gt[seen]))
+        want_obj.append(np.mean(np.abs(scale - gt[car]) / gt[car]))
     assert metrics["abs_rel_constant"] == pytest.approx(np.mean(want), rel=1e-6)
+    assert metrics["abs_rel_obj_constant"] == pytest.approx(np.mean(want_obj), rel=1e-6)
     assert metrics["motion_iou"] > 0.6  # CSAC on the true residual finds the moving cars
     assert metrics["photometric"] < 0.3  # L_p of the truth: only the resampling floor (a random model: ~0.9)
 

@@ -5,8 +5,8 @@ For each validation snippet (target = middle frame `t`):
 - depth: DepthNet's depth of frame t against `gt_depth` with per-image median scaling
   (`dacsac_lite.eval.depth`), on every pixel with 1e-3 < gt < 80 (the synthetic sky, 85 m away, is
   left out as LiDAR leaves out the sky); `abs_rel_obj` on the object pixels (`gt_instance > 0`), Table 2's
-  "obj"; `abs_rel_constant` is a constant depth under the same median scaling, the floor any learning
-  must beat;
+  "obj"; `abs_rel_constant` (`abs_rel_obj_constant` on the object pixels) is a constant depth under the same
+  median scaling, the floor any learning must beat;
 - residual motion (`eval.motionseg.MotionErrors`): the field of the pair (t+1 -> t), scaled by the depth's
   median scale, against `gt_residual` on the moving pixels: end-point error in metres (`motion_epe`), that of
   a zero field (`motion_epe_zero`), their ratio (`motion_epe_ratio`, 1 = no better than no motion) and the
@@ -204,11 +204,13 @@ def validate(
     metrics = {"photometric": float(np.mean(photometric))}
     if gts:
         depth = evaluate_depth(gts, preds, SYNTHETIC_PROTOCOL, obj_masks=objs if len(objs) == len(gts) else None)
-        constant = evaluate_depth(gts, [np.ones_like(p) for p in preds], SYNTHETIC_PROTOCOL)
+        constant = evaluate_depth(gts, [np.ones_like(p) for p in preds], SYNTHETIC_PROTOCOL,
+                                  obj_masks=objs if len(objs) == len(gts) else None)
         metrics.update(
             abs_rel=depth.all["abs_rel"],
             abs_rel_obj=depth.obj["abs_rel"] if depth.obj is not None else math.nan,
             abs_rel_constant=constant.all["abs_rel"],
+            abs_rel_obj_constant=constant.obj["abs_rel"] if constant.obj is not None else math.nan,
             a1=depth.all["a1"],
         )
     if motion is not None:
