@@ -2,7 +2,9 @@
 # snippets of 3 frames, batch 4), trained long: 10k + 4k + 2k steps of phases 1-3 on 48 streets
 # (scripts/train_reference.sh writes them and evaluates on 8 streets of another seed). Meant for a GPU
 # machine (`train.device: auto`); on the 2-core CPU it takes about six hours of one core and resumes exactly
-# (`--resume`).
+# (`--resume`). The shipped data_samples/checkpoints/synthetic_lite.pt is a shorter schedule of this config,
+# 4800 + 200 + 200 steps (`train.epochs=[24,1,1]`, `train.samples_per_epoch=800`; 47 min of one core): its
+# README has the command and its numbers on held-out streets.
 # The motion is the ladder's rung-3 recipe (benchmarks/bench_motion_ladder.py, chapter 06): each line below under
 # "departures" is a named option, and the paper's setting is one `--set` away (given beside it). With the paper's
 # settings the object motion field is not learned (rung 3: EPE ratio 0.94-1.0 of a zero field); with these it
