@@ -8,7 +8,9 @@ With the ground-truth depth, pose and residual motion of a frame pair (target t,
   the moving cars line up as well.
 
 Then (`train_demo`) the networks learn all this without ground truth: a second synthetic dataset at the
-CPU preset's resolution (`configs/synthetic.yaml`), the three training phases of Table 1, an evaluation
+CPU preset's resolution (`configs/synthetic.yaml` with the reference model's motion recipe, the `model` and
+`loss` sections of `configs/reference.yaml`; `--paper`: the paper's settings), the three training phases of
+Table 1, an evaluation
 on its validation sequences (`DIR/metrics.json`: depth AbsRel against a constant depth under the same
 median scaling; residual-motion EPE on the moving cars and its ratio to a zero field's; moving-car IoU of
 the CSAC inliers next to the box-alone, Otsu-foreground and true-field baselines, `train.validation`), `DIR/report.png` (inputs, depth, residual motion and CSAC
@@ -26,6 +28,7 @@ import time
 from pathlib import Path
 
 import torch
+import yaml
 from matplotlib.figure import Figure
 
 from dacsac_lite import viz
@@ -43,6 +46,10 @@ from dacsac_lite.train.validation import evenly_spaced_batches, validate
 DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "synthetic.yaml"
 # the reference model (issue "a reference model"): shown beside the demo's own when it exists at the demo's size
 REFERENCE_CHECKPOINT = Path(__file__).resolve().parents[1] / "data_samples" / "checkpoints" / "synthetic_lite.pt"
+# its architecture and objective (the `model` and `loss` sections): the oracle ladder's motion recipe, which the
+# demo trains unless `--paper` (the paper's settings, with which the object motion field is not learned)
+RECIPE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "reference.yaml"
+RECIPE_SECTIONS = ("model", "loss")
 TRAIN_SEQUENCES, TRAIN_FRAMES = 6, 20
 
 
@@ -155,17 +162,22 @@ def train_demo(
     frames: int = TRAIN_FRAMES,
     overrides: list[str] | None = None,
     reference: Path | None = REFERENCE_CHECKPOINT,
+    paper: bool = False,
 ) -> dict:
     """Synthetic data at the CPU preset's size, the three phases, evaluation; writes metrics.json, report.png, checkpoint.pt.
 
-    `overrides` are `section.key=value` changes of `configs/synthetic.yaml` (e.g. smaller settings for tests).
+    The config is `configs/synthetic.yaml` with the recipe of `configs/reference.yaml` (`recipe_overrides`; not
+    with `paper`), then `overrides`: `section.key=value` changes (e.g. smaller settings for tests).
     `reference`: a trained checkpoint scored on the same validation snippets (`metrics["reference"]`) and drawn
     beside the demo's model in report.png; skipped when missing or trained at another image size.
     """
     out = Path(out)
     start = time.perf_counter()
-    cfg = load_config(DEMO_CONFIG, [f"data.root={out / 'train_data'}", f"train.out_dir={out / 'train'}",
+    recipe = [] if paper else recipe_overrides()
+    cfg = load_config(DEMO_CONFIG, [*recipe, f"data.root={out / 'train_data'}", f"train.out_dir={out / 'train'}",
                                     f"train.seed={seed}", f"train.progress={str(progress).lower()}", *(overrides or [])])
+    print("settings: " + ("the paper's (configs/synthetic.yaml)" if paper else
+                          "configs/synthetic.yaml with the reference model's recipe (configs/reference.yaml)"))
     write_dataset(out / "train_data", sequences, frames, cfg.data.height, cfg.data.width, seed + 1, progress=progress)
     trainer = Trainer(cfg)
     trainer.fit()
@@ -200,6 +212,18 @@ def train_demo(
               f"{r['motion_epe_ratio']:.3f}, moving-car IoU {r['motion_iou']:.3f}")
     print(f"wrote {out / 'metrics.json'}, {out / 'report.png'}, {out / 'checkpoint.pt'}")
     return metrics
+
+
+def recipe_overrides(path: Path = RECIPE_CONFIG, sections: tuple[str, ...] = RECIPE_SECTIONS) -> list[str]:
+    """The `sections` of the YAML config at `path` as dotted `section.key=value` overrides, one per leaf."""
+    values = yaml.safe_load(Path(path).read_text()) or {}
+
+    def leaves(prefix: str, node) -> list[str]:
+        if isinstance(node, dict):
+            return [item for key, value in node.items() for item in leaves(f"{prefix}.{key}", value)]
+        return [f"{prefix}={json.dumps(node)}"]
+
+    return [item for section in sections for item in leaves(section, values.get(section, {}))]
 
 
 def load_reference(path: Path | None, cfg: Config) -> tuple[DacsacModel, Config] | None:
@@ -241,7 +265,8 @@ def _demo_command(args: argparse.Namespace) -> int:
     clear_demo_output(Path(args.out), args.overwrite)
     run_demo(Path(args.out), args.seed, progress=not args.no_progress)
     if not args.no_train:
-        train_demo(Path(args.out), args.seed, not args.no_progress, args.train_sequences, args.train_frames, args.set)
+        train_demo(Path(args.out), args.seed, not args.no_progress, args.train_sequences, args.train_frames, args.set,
+                   paper=args.paper)
     print(f"demo finished in {time.perf_counter() - start:.0f} s")
     return 0
 
@@ -256,6 +281,8 @@ def register(subparsers) -> None:
     p.add_argument("--no-train", action="store_true", help="only the data and the ground-truth pictures")
     p.add_argument("--train-sequences", type=positive_int, default=TRAIN_SEQUENCES, help="sequences of the training data")
     p.add_argument("--train-frames", type=positive_int, default=TRAIN_FRAMES, help="frames per training sequence")
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's settings (configs/synthetic.yaml alone), not the reference model's motion recipe")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override configs/synthetic.yaml, e.g. --set train.epochs=[1,1,1] (repeatable)")
     p.set_defaults(func=_demo_command)

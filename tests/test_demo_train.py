@@ -14,7 +14,8 @@ import torch
 
 from dacsac_lite import cli
 from dacsac_lite.data import format as fmt
-from dacsac_lite.demo import DEMO_CONFIG, REFERENCE_CHECKPOINT, load_reference, train_demo
+from dacsac_lite.demo import (DEMO_CONFIG, RECIPE_CONFIG, REFERENCE_CHECKPOINT, load_reference, recipe_overrides,
+                               train_demo)
 from dacsac_lite.train.checkpoint import load_checkpoint, save_checkpoint
 from dacsac_lite.train.config import load_config
 from dacsac_lite.train.trainer import build_model
@@ -44,6 +45,15 @@ def test_demo_command_passes_the_training_options(tmp_path):
         ["demo", "--out", str(tmp_path), "--train-sequences", "3", "--train-frames", "7", "--set", "train.lr=1e-3"]
     )
     assert (args.train_sequences, args.train_frames, args.set, args.no_train) == (3, 7, ["train.lr=1e-3"], False)
+    assert not args.paper and cli.build_parser().parse_args(["demo", "--out", str(tmp_path), "--paper"]).paper
+
+
+def test_the_recipe_is_the_reference_configs_model_and_objective():
+    demo, reference = load_config(DEMO_CONFIG, recipe_overrides()), load_config(RECIPE_CONFIG)
+    assert demo.model == reference.model and demo.loss == reference.loss
+    assert demo.train == load_config(DEMO_CONFIG).train and demo.data == load_config(DEMO_CONFIG).data
+    paper = load_config(DEMO_CONFIG)
+    assert not paper.model.rigid_boxes and paper.loss.weights == {} and demo.loss.weights["phase2"] == {"mp": 0.17, "g": 30}
 
 
 def test_metrics_are_finite_and_beat_a_constant_depth(demo):
@@ -72,6 +82,7 @@ def test_report_checkpoint_and_pictures(demo):
     assert image.shape[0] > 600 and image.shape[1] > 800 and image.std() > 0.05
     ckpt = load_checkpoint(demo / "checkpoint.pt")
     assert "progress" not in ckpt and ckpt["config"]["model"]["preset"] == "lite"
+    assert ckpt["config"]["model"]["rigid_boxes"] and ckpt["config"]["model"]["box_search"]  # the recipe by default
     assert (demo / "train" / "phase3.pt").is_file()
 
 
