@@ -11,8 +11,9 @@ the pipeline calls them, with the sum of their outputs as the loss). Everything 
 the eight losses, CSAC, Adam - is the overhead (aim: at most 1.5).
 
 Shares of a phase-3 step (issue 20): the forward time of the networks (DepthNet, MotionNet ego and residual),
-the warps (stage-1 forward warp, final inverse warp), CSAC (L_mr), the other losses (the objective less CSAC)
-and the rest (backward, gradient norm, Adam), each timed around its calls in one step (median of the repeats).
+the warps (stage-1 forward warp, final inverse warp), CSAC (L_mr), the other losses (the objective less CSAC),
+the box search (`model.box_search`, with `--config configs/reference.yaml`) and the rest (backward, gradient
+norm, Adam), each timed around its calls in one step (median of the repeats).
 
 Value checks (issue 20): a torch.profiler profile of one phase-3 step of the CPU preset, the self CPU time of
 the operators of the value checks (`isfinite`, `all`, `any`, `det`, `_local_scalar_dense` = `.item()` / `bool()`)
@@ -22,9 +23,10 @@ training step) and in debug mode (every value check of every internal call, as b
 On CUDA (`--device cuda`, or automatically when a GPU is present): steps per second and peak memory of
 the paper preset at 832x256 batch 4 in fp32 and with bf16 autocast.
 
-Prints a table and writes benchmarks/results/train.json.
+Prints a table and writes benchmarks/results/train.json (train_<stem>.json with `--config`).
     python benchmarks/bench_train.py            # CPU preset and paper preset (paper: minutes per step on a CPU)
     python benchmarks/bench_train.py --quick    # CPU preset only, 1 repeat
+    python benchmarks/bench_train.py --quick --config configs/reference.yaml   # the reference model's recipe
 """
 
 from __future__ import annotations
@@ -64,9 +66,12 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def make_trainer(root: Path, preset: str, height: int, width: int, batch: int, device: str, bf16: bool) -> Trainer:
-    """A trainer on a small synthetic dataset at the case's resolution (no validation, no logging to speak of)."""
-    cfg = load_config(None, [
+def make_trainer(
+    root: Path, preset: str, height: int, width: int, batch: int, device: str, bf16: bool, config: Path | None = None
+) -> Trainer:
+    """A trainer on a small synthetic dataset at the case's resolution (no validation, no logging to speak of);
+    `config`: a YAML config whose model and loss settings to time (the library's defaults, the paper's, if None)."""
+    cfg = load_config(config, [
         f"data.root={root}", f"data.height={height}", f"data.width={width}", "data.val_split=none",
         f"model.preset={preset}", f"train.batch_size={batch}", f"train.samples_per_epoch={batch}",
         "train.progress=false", f"train.device={device}", f"train.bf16={str(bf16).lower()}",
@@ -126,6 +131,7 @@ PARTS = {  # part of a step: the (owner, attribute) of the functions timed for i
     "nets": [(DepthNet, "forward"), (MotionNet, "ego_vector"), (MotionNet, "residual")],
     "warps": [(pipeline_module, "forward_warp"), (pipeline_module, "inverse_warp")],
     "csac": [(losses_module, "csac_loss")],
+    "search": [(pipeline_module, "search_z")],  # model.box_search (the reference recipe; absent otherwise)
     "losses": [(trainer_module, "objective")],  # less the CSAC time inside it
 }
 VALUE_CHECK_OPS = ("aten::isfinite", "aten::all", "aten::any", "aten::linalg_det", "aten::_local_scalar_dense")
@@ -221,11 +227,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, help="timed steps per phase for every case (default: 5 lite, 1 paper)")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = PyTorch's default)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--config", type=Path, help="time this config's model and loss (e.g. configs/reference.yaml; "
+                        "default: the paper's settings); its data and train sizes are the case's")
     args = parser.parse_args(argv)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     cases = CASES[:1] if args.quick else CASES
-    result = {"machine": platform.processor() or platform.machine(), "torch": torch.__version__,
+    result = {"config": str(args.config) if args.config else None,
+              "machine": platform.processor() or platform.machine(), "torch": torch.__version__,
               "torch_threads": torch.get_num_threads(), "device": args.device, "cases": {}}
     print(f"{'case':<26}{'phase 1':>10}{'phase 2':>10}{'phase 3':>10}{'nets':>10}{'ratio':>8}   (s per step)")
     with tempfile.TemporaryDirectory() as tmp:
@@ -233,7 +242,7 @@ def main(argv: list[str] | None = None) -> dict:
             repeats = 1 if args.quick else (args.repeats or repeats)
             root = Path(tmp) / f"{preset}_{height}x{width}"
             write_dataset(root, 1, 3, height, width, seed=0, progress=False)
-            tr = make_trainer(root, preset, height, width, batch_size, args.device, bf16=False)
+            tr = make_trainer(root, preset, height, width, batch_size, args.device, bf16=False, config=args.config)
             batch = collate_snippets([tr.train_set[0]] * batch_size)
             steps = {f"phase{i}": statistics.median(time_phase_steps(tr, batch, i, repeats)) for i in (1, 2, 3)}
             nets = statistics.median(time_networks_alone(tr, batch, repeats))
@@ -254,9 +263,10 @@ def main(argv: list[str] | None = None) -> dict:
                       f"{100 * vc['check_share']:.2f} % of a {vc['step_ms']:.0f} ms profiled step, calls {vc['check_ops_calls']}")
             for key, g in case.get("gpu", {}).items():
                 print(f"   {key}: {g['steps_per_s']:.2f} steps/s, peak {g['peak_memory_gib']:.2f} GiB")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2))
-    print(f"wrote {RESULTS}")
+    path = RESULTS if args.config is None else RESULTS.with_name(f"train_{args.config.stem}.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2))
+    print(f"wrote {path}")
     return result
 
 
