@@ -30,6 +30,7 @@ DRIVE = "2011_09_26/2011_09_26_drive_0000_sync"
 # data_samples/checkpoints/README.md, "KITTI mini" table: (checkpoint AbsRel, constant depth AbsRel)
 README_ABS_REL = {"train": (0.2216, 0.3786), "held-out": (0.2355, 0.3502)}
 README_LAST_Z = -15.593  # camera z of the last pose of `dacsac-lite infer`'s poses.txt (network units)
+README_SYNTHETIC_LAST_Z = 2.931  # the same for synthetic_lite.pt (the reference checkpoint, zero-shot)
 
 pytestmark = pytest.mark.skipif(not REAL.is_dir(), reason="../shared/real/kitti_raw_mini not present")
 
@@ -88,3 +89,12 @@ def test_ego_motion_is_the_readmes(shipped, tmp_path):
 def test_ego_motion_drives_forwards(shipped, tmp_path):
     z = _last_camera_z(*shipped, tmp_path)
     assert z[-1] > 0 and np.all(np.diff(z) > 0), z
+
+
+def test_the_synthetic_reference_checkpoint_drives_forwards_on_these_frames(tmp_path):
+    """README, "KITTI mini": `synthetic_lite.pt`, never trained on a real image, moves the camera forwards at every
+    frame of the drive (the fine-tuned `kitti_mini_lite.pt`, from the previous synthetic checkpoint, does not)."""
+    torch.manual_seed(0)
+    z = _last_camera_z(*load_trained_model(CHECKPOINTS / "synthetic_lite.pt"), tmp_path)
+    assert z[-1] == pytest.approx(README_SYNTHETIC_LAST_Z, abs=1e-3)
+    assert np.all(np.diff(z) > 0), z
