@@ -66,6 +66,9 @@ def test_metrics_are_finite_and_beat_a_constant_depth(demo):
                 "motion_iou_otsu", "motion_iou_true", "motion_static_ratio"):
         assert key in metrics, key
     assert metrics["motion_epe_zero"] > 0 and metrics["motion_epe_ratio"] > 0  # moving cars are in view
+    # the recipe's boxes move as one: the CSAC inliers beat the Otsu foreground even here (measured 0.651 vs 0.350;
+    # the EPE ratio, 1.08 at this size, needs the full demo: 0.795 there, README)
+    assert metrics["motion_iou"] > metrics["motion_iou_otsu"]
 
 
 def test_short_run_lowers_photometric_loss_and_abs_rel(demo):
