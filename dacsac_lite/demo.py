@@ -43,12 +43,13 @@ from dacsac_lite.train.report import plot_report, predict_snippet
 from dacsac_lite.train.trainer import Trainer, load_trained_model
 from dacsac_lite.train.validation import evenly_spaced_batches, validate
 
-DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "synthetic.yaml"
+REPO = Path(__file__).resolve().parents[1]
+DEMO_CONFIG = REPO / "configs" / "synthetic.yaml"
 # the reference model (issue "a reference model"): shown beside the demo's own when it exists at the demo's size
-REFERENCE_CHECKPOINT = Path(__file__).resolve().parents[1] / "data_samples" / "checkpoints" / "synthetic_lite.pt"
+REFERENCE_CHECKPOINT = REPO / "data_samples" / "checkpoints" / "synthetic_lite.pt"
 # its architecture and objective (the `model` and `loss` sections): the oracle ladder's motion recipe, which the
 # demo trains unless `--paper` (the paper's settings, with which the object motion field is not learned)
-RECIPE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "reference.yaml"
+RECIPE_CONFIG = REPO / "configs" / "reference.yaml"
 RECIPE_SECTIONS = ("model", "loss")
 TRAIN_SEQUENCES, TRAIN_FRAMES = 6, 20
 

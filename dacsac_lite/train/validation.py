@@ -203,9 +203,9 @@ def validate(
         raise ValueError("no validation snippets")
     metrics = {"photometric": float(np.mean(photometric))}
     if gts:
-        depth = evaluate_depth(gts, preds, SYNTHETIC_PROTOCOL, obj_masks=objs if len(objs) == len(gts) else None)
-        constant = evaluate_depth(gts, [np.ones_like(p) for p in preds], SYNTHETIC_PROTOCOL,
-                                  obj_masks=objs if len(objs) == len(gts) else None)
+        obj_masks = objs if len(objs) == len(gts) else None
+        depth = evaluate_depth(gts, preds, SYNTHETIC_PROTOCOL, obj_masks=obj_masks)
+        constant = evaluate_depth(gts, [np.ones_like(p) for p in preds], SYNTHETIC_PROTOCOL, obj_masks=obj_masks)
         metrics.update(
             abs_rel=depth.all["abs_rel"],
             abs_rel_obj=depth.obj["abs_rel"] if depth.obj is not None else math.nan,
