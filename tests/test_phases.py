@@ -79,3 +79,15 @@ def test_apply_phase_freezes_and_sets_modes(model):
     assert not any(p.requires_grad for p in motion.residual_decoder.parameters())
     assert not motion.residual_decoder.training and motion.encoder.training
     assert list(group_modules(model)) == ["depth", "motion_encoder", "ego_decoder", "residual_decoder"]
+
+
+def test_without_drops_groups_from_the_trained_set(model):
+    depth_only = get_phase(3).without(["motion_encoder", "ego_decoder"])
+    assert depth_only.trainable == ("depth", "residual_decoder") and depth_only.weights == get_phase(3).weights
+    trainable = apply_phase(depth_only, model)
+    assert not any(p.requires_grad for p in model.motion_net.encoder.parameters()) and not model.motion_net.encoder.training
+    assert {id(p) for p in trainable} == {id(p) for p in [*model.depth_net.parameters(), model.height_prior,
+                                                          *model.motion_net.residual_decoder.parameters()]}
+    with pytest.raises(ValueError, match="unknown parameter groups"):
+        get_phase(1).without(["decoder"])
+

@@ -61,6 +61,20 @@ def test_phase2_trains_motion_only(data_root, tmp_path):
     assert any(k.startswith("ego_decoder.") for k in changed) and any(k.startswith("encoder.") for k in changed)
 
 
+def test_freeze_leaves_the_motion_network_untrained(data_root, tmp_path):
+    """train.freeze (fine-tuning DepthNet only): phase 1 changes DepthNet, not one number of MotionNet."""
+    freeze = "train.freeze=[motion_encoder, ego_decoder]"
+    tr = Trainer(tiny(data_root, tmp_path, "train.phases=[1]", "train.epochs=[2, 0, 0]", freeze))
+    depth, motion = snapshot(tr.model.depth_net), snapshot(tr.model.motion_net)
+    tr.fit()
+    assert all(torch.equal(v, motion[k]) for k, v in tr.model.motion_net.state_dict().items())
+    assert any(not torch.equal(v, depth[k]) for k, v in tr.model.depth_net.state_dict().items())
+    with pytest.raises(ValueError, match="nothing to train"):
+        tiny(data_root, tmp_path, "train.phases=[2]", "train.freeze=[motion_encoder, ego_decoder, residual_decoder]")
+    with pytest.raises(ValueError, match="train.freeze"):
+        tiny(data_root, tmp_path, "train.freeze=[decoder]")
+
+
 def test_resume_gives_the_same_weights(data_root, tmp_path):
     over = ("train.phases=[1, 2]", "train.epochs=[2, 2, 0]", "data.augment=true", "data.box_margin=0.1")
     straight = Trainer(tiny(data_root, tmp_path / "a", *over))

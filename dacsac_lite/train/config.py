@@ -28,6 +28,7 @@ from dacsac_lite.box_search import GEOMETRIC_WEIGHT, SEARCH_MARGIN
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD
 from dacsac_lite.objective import LossOptions
 from dacsac_lite.pipeline import DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE, check_box_options
+from dacsac_lite.train.phases import GROUP_SYMBOLS, get_phase
 
 
 @dataclass
@@ -94,6 +95,7 @@ class TrainConfig:
     num_threads: int = 0  # CPU threads of PyTorch; 0 = PyTorch's default (1 is fastest on a crowded machine)
     bf16: bool = False  # bf16 autocast (CUDA only)
     oracle: list[str] = field(default_factory=list)  # ground truth fed instead of predictions: "depth", "pose" (the ladder)
+    freeze: list[str] = field(default_factory=list)  # parameter groups no phase trains (fine-tuning), e.g. ["motion_encoder", "ego_decoder"]
     out_dir: str = "runs/train"
     val_every: int = 0  # steps between validations; 0 = at the end of every epoch
     val_snippets: int = 32  # validation snippets (0 = the whole validation split)
@@ -176,6 +178,11 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"need model.height_prior > 0, model.splat_upscale >= 1, model.inconsistency_threshold > 0, got {m}")
     if not set(t.oracle) <= {"depth", "pose"} or len(set(t.oracle)) != len(t.oracle):
         raise ValueError(f"train.oracle must list distinct ground truths from 'depth', 'pose', got {t.oracle}")
+    if not set(t.freeze) <= set(GROUP_SYMBOLS) or len(set(t.freeze)) != len(t.freeze):
+        raise ValueError(f"train.freeze must list distinct parameter groups from {list(GROUP_SYMBOLS)}, got {t.freeze}")
+    idle = [p for p in t.phases if not set(get_phase(p).trainable) - set(t.freeze)]
+    if idle:
+        raise ValueError(f"train.freeze {t.freeze} leaves phase(s) {idle} nothing to train")
     if cfg.model.dam_position not in ("last", "every", "none"):
         raise ValueError(f"model.dam_position must be 'last', 'every' or 'none', got {cfg.model.dam_position!r}")
     try:
@@ -329,6 +336,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
     "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.height_depth": "box", "loss.ramp_steps": {}, "train.oracle": [],
+    "train.freeze": [],
 }
 
 

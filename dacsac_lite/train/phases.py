@@ -16,7 +16,7 @@ subscripts of Eq. 6 (`p, g, s, h` of L^{p1}; `mr, ms, mp, mc` of L^{p2}), the ke
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -50,6 +50,15 @@ class Phase:
         if unknown:
             raise ValueError(f"unknown loss weight keys {sorted(unknown)} for {self.name}; keys are {LOSS_KEYS}")
         return Phase(self.index, self.tasks, self.trainable, self.residual_enabled, {**self.weights, **overrides})
+
+    def without(self, frozen: Iterable[str]) -> Phase:
+        """A copy that leaves the groups in `frozen` untrained (`train.freeze`: fine-tune some networks only)."""
+        frozen = set(frozen)
+        unknown = frozen - set(GROUP_SYMBOLS)
+        if unknown:
+            raise ValueError(f"unknown parameter groups {sorted(unknown)}; groups are {list(GROUP_SYMBOLS)}")
+        trainable = tuple(g for g in self.trainable if g not in frozen)
+        return Phase(self.index, self.tasks, trainable, self.residual_enabled, self.weights)
 
 
 _P1 = {"p": 1.0, "g": 1.0, "s": 0.1, "h": 0.2}

@@ -138,8 +138,8 @@ def load_trained_model(path: str | Path, device: str | torch.device = "cpu") -> 
 
 
 def phase_of(cfg: Config, index: int) -> Phase:
-    """Phase `index` of the table with the config's loss-weight overrides."""
-    return get_phase(index).with_weights(cfg.loss.weights.get(f"phase{index}", {}))
+    """Phase `index` of the table with the config's loss-weight overrides, less the groups of `train.freeze`."""
+    return get_phase(index).with_weights(cfg.loss.weights.get(f"phase{index}", {})).without(cfg.train.freeze)
 
 
 def seed_everything(seed: int) -> None:
