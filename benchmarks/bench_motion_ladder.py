@@ -614,8 +614,7 @@ import numpy as np
 import torch
 
 from dacsac_lite.csac import box_pixels, contrastive_penalty, magnitude, motion_segmentation
-from dacsac_lite.data import format as fmt
-from dacsac_lite.data.synthetic import write_dataset
+from dacsac_lite.data.synthetic import write_splits
 from dacsac_lite.eval.motionseg import MIN_MOTION, box_union, mask_iou, matched_moving_objects
 from dacsac_lite.objective import objective, objective_profile
 from dacsac_lite.pipeline import gt_residual_overrides, oracle_overrides
@@ -638,22 +637,12 @@ RECIPE = ["loss.weights.phase2.mp=0.17", "loss.weights.phase2.g=30", "loss.csac_
 
 def write_ladder_data(root: Path, train: int = 6, val: int = 4, frames: int = 20, size=(64, 208)) -> Path:
     """Training streets of the demo (seed 1) and validation streets of another seed, one prepared root."""
-    if (root / "val.txt").exists():
-        return root
-    names = write_dataset(root, train, frames, *size, seed=TRAIN_SEED, progress=False)
-    names_val = write_dataset(root, val, frames, *size, seed=VAL_SEED, progress=False)
-    fmt.write_split(root, "train", names)
-    fmt.write_split(root, "val", names_val)
-    return root
+    return write_splits(root, {"train": (train, frames, TRAIN_SEED), "val": (val, frames, VAL_SEED)}, *size)
 
 
 def write_test_data(root: Path, seed: int, streets: int = TEST_STREETS, frames: int = 20, size=(64, 208)) -> Path:
     """`streets` streets of `seed` as the validation split of their own root (the train split lists them too)."""
-    if not (root / "val.txt").exists():
-        names = write_dataset(root, streets, frames, *size, seed=seed, progress=False)
-        fmt.write_split(root, "train", names)
-        fmt.write_split(root, "val", names)
-    return root
+    return write_splits(root, {"train": (streets, frames, seed), "val": (streets, frames, seed)}, *size)
 
 
 def test(rung: int, checkpoint: Path, root: Path, out: Path, overrides: list[str]) -> dict:

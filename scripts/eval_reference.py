@@ -24,8 +24,7 @@ from pathlib import Path
 
 import torch
 
-from dacsac_lite.data import format as fmt
-from dacsac_lite.data.synthetic import write_dataset
+from dacsac_lite.data.synthetic import write_splits
 from dacsac_lite.train.trainer import build_dataset, load_trained_model
 from dacsac_lite.train.validation import evenly_spaced_batches, validate
 
@@ -40,9 +39,7 @@ STREET_SETS = {
 
 def write_streets(root: Path, seed: int, streets: int, frames: int, size=(64, 208)) -> Path:
     """`streets` synthetic streets of `seed` as the validation split of `root` (written once)."""
-    if not (root / "val.txt").is_file():
-        fmt.write_split(root, "val", write_dataset(root, streets, frames, *size, seed=seed, progress=False))
-    return root
+    return write_splits(root, {"val": (streets, frames, seed)}, *size)
 
 
 def score(checkpoint: Path, root: Path) -> dict[str, float]:

@@ -15,17 +15,9 @@ SETS=(--set "data.root=$DATA")
 for kv in "$@"; do SETS+=(--set "$kv"); done
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 start=$(date +%s)
-.venv/bin/python - "$DATA" <<'PY'
-import sys
-from pathlib import Path
-from dacsac_lite.data import format as fmt
-from dacsac_lite.data.synthetic import write_dataset
-root = Path(sys.argv[1])
-if not (root / "val.txt").is_file():  # 48 training streets of seed 1 (the demo's), 8 validation streets of seed 7
-    fmt.write_split(root, "train", write_dataset(root, 48, 30, 64, 208, seed=1, progress=False))
-    fmt.write_split(root, "val", write_dataset(root, 8, 30, 64, 208, seed=7, progress=False))
-print(f"data: {root}")
-PY
+# 48 training streets of seed 1 (the demo's), 8 validation streets of seed 7; written once
+.venv/bin/python -c "import sys; from dacsac_lite.data.synthetic import write_splits
+print('data:', write_splits(sys.argv[1], {'train': (48, 30, 1), 'val': (8, 30, 7)}, 64, 208))" "$DATA"
 RESUME=()
 [ -f "$OUT/last.pt" ] && RESUME=(--resume "$OUT/last.pt")
 STOP=()

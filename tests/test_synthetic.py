@@ -21,6 +21,7 @@ from dacsac_lite.data.synthetic import (
     render_sequence,
     sequence_seed,
     write_dataset,
+    write_splits,
 )
 from dacsac_lite.geometry import inverse_warp, invert_pose
 
@@ -458,6 +459,20 @@ def test_write_dataset_round_trips_through_format(tmp_path, gt_dtype):
             assert np.array_equal(gt["flow_valid"], s.flow_valid[t, 0].numpy())
         else:
             assert "flow" not in gt and "residual" not in gt
+
+
+def test_write_splits_lists_each_split_and_renders_once(tmp_path):
+    """Two seeds as train / val (their own streets, listed after both rendered); the same triple twice shares them."""
+    write_splits(tmp_path / "a", {"train": (2, 2, 1), "val": (1, 2, 7)}, 24, 80)
+    assert fmt.read_split(tmp_path / "a", "train") == ["synth_0001_000", "synth_0001_001"]
+    assert fmt.read_split(tmp_path / "a", "val") == ["synth_0007_000"]
+    frame = tmp_path / "a" / "synth_0007_000" / "000000.png"
+    stamp = frame.stat().st_mtime_ns
+    write_splits(tmp_path / "a", {"train": (2, 2, 1), "val": (1, 2, 7)}, 24, 80)  # every split file there: no rendering
+    assert frame.stat().st_mtime_ns == stamp
+    write_splits(tmp_path / "b", {"train": (1, 2, 3), "val": (1, 2, 3)}, 24, 80)
+    assert fmt.read_split(tmp_path / "b", "train") == fmt.read_split(tmp_path / "b", "val") == ["synth_0003_000"]
+    assert sorted(p.name for p in (tmp_path / "b").iterdir() if p.is_dir()) == ["synth_0003_000"]
 
 
 def test_cli_synth_writes_a_dataset(tmp_path, capsys):

@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -1041,6 +1042,24 @@ def write_dataset(
     fmt.write_split(root, "train", names[: num_sequences - num_val])
     fmt.write_split(root, "val", names[num_sequences - num_val :])
     return names
+
+
+def write_splits(root: Path, splits: Mapping[str, tuple[int, int, int]], height: int, width: int) -> Path:
+    """Render each split `{name: (num_sequences, num_frames, seed)}` into `root` and list it in `name`.txt -> root.
+
+    Nothing is rendered when every split file exists already (a second call reuses the streets); splits with the
+    same triple share their sequences (e.g. the same streets as "train" and "val"). Seeds must differ between
+    splits of different triples, or their sequence names clash.
+    """
+    root = Path(root)
+    if all((root / f"{name}.txt").is_file() for name in splits):
+        return root
+    rendered: dict[tuple[int, int, int], list[str]] = {}
+    for spec in dict.fromkeys(tuple(v) for v in splits.values()):
+        rendered[spec] = write_dataset(root, spec[0], spec[1], height, width, seed=spec[2], progress=False)
+    for name, spec in splits.items():  # after all rendering: write_dataset writes its own train.txt / val.txt
+        fmt.write_split(root, name, rendered[tuple(spec)])
+    return root
 
 
 def _synth_command(args: argparse.Namespace) -> int:
