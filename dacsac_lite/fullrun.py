@@ -243,20 +243,33 @@ def predict_trajectory(model: DacsacModel, seq: Path, batch_size: int = 8) -> np
 
 
 def kitti_odometry(model: DacsacModel, out: Path) -> dict[str, dict]:
-    """Tables 7, 8: snippet ATE and the devkit's t_err / r_err (7-DoF alignment) of every prepared sequence."""
+    """Tables 7, 8: snippet ATE and the devkit's t_err / r_err (7-DoF alignment) of every prepared sequence,
+    and the same of the constant-velocity baseline (`odometry.constant_velocity_poses`) under `constant_velocity`."""
     results = {}
     for seq in sorted(p for p in (out / "odometry").iterdir() if (p / "cam.txt").is_file()):
         gt = fmt.read_poses(seq)
         if gt is None:
             continue
-        pred = predict_trajectory(model, seq)
         number = seq.name.removeprefix("odometry_")
-        results[number] = {"ate": odometry.ate(gt, pred)}
-        try:
-            results[number].update(odometry.kitti_odometry_errors(gt, pred))
-        except ValueError as err:  # shorter than the devkit's 100 m segments
-            results[number]["note"] = str(err)
+        results[number] = trajectory_errors(gt, predict_trajectory(model, seq))
+        results[number]["constant_velocity"] = trajectory_errors(gt, odometry.constant_velocity_poses(len(gt)))
     return results
+
+
+def trajectory_errors(gt: np.ndarray, pred: np.ndarray) -> dict:
+    """Snippet ATE and, on a trajectory long enough for the devkit's 100 m segments, t_err / r_err (7-DoF)."""
+    result = {"ate": odometry.ate(gt, pred)}
+    try:
+        result.update(odometry.kitti_odometry_errors(gt, pred))
+    except ValueError as err:  # shorter than the devkit's 100 m segments
+        result["note"] = str(err)
+    return result
+
+
+def _odometry_cells(r: dict) -> list[str]:
+    """ATE, t_err, r_err of `trajectory_errors` as table cells ("--" where the trajectory was too short)."""
+    errs = [f"{r['t_err']:.1f}", f"{r['r_err']:.1f}"] if "t_err" in r else ["--", "--"]
+    return [f"{r['ate']['mean']:.3f} +- {r['ate']['std']:.3f}", *errs]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -347,12 +360,13 @@ class FullRunResult:
         """Tables 7, 8 layout."""
         rows = []
         for number, r in sorted(self.odometry.items()):
-            ate = f"{r['ate']['mean']:.3f} +- {r['ate']['std']:.3f}"
-            errs = (f"{r['t_err']:.1f}", f"{r['r_err']:.1f}") if "t_err" in r else ("--", "--")
+            ate, *errs = _odometry_cells(r)
             if number in PAPER_ATE:
                 paper_ate = f"{PAPER_ATE[number][0]:.3f} +- {PAPER_ATE[number][1]:.3f}"
                 rows.append([f"paper: Ours (w/ DAM), seq {number}", paper_ate, *map(str, PAPER_VO[number])])
             rows.append([f"this run, seq {number}", ate, *errs])
+            if "constant_velocity" in r:
+                rows.append([f"constant velocity, seq {number}", *_odometry_cells(r["constant_velocity"])])
         return f"Visual odometry\n{format_table(['Method', 'ATE', 't_err (%)', 'r_err (deg/100m)'], rows)}"
 
     def report(self) -> str:

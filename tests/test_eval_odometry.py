@@ -162,3 +162,18 @@ def test_errors_on_bad_input():
         od.kitti_odometry_errors(_straight(50), _straight(50), align="sim3")
     with pytest.raises(ValueError, match=r"\[N,4,4\]"):
         od.ate(np.eye(4), np.eye(4))
+
+
+def test_constant_velocity_baseline():
+    """The straight line at constant speed: exact on a straight drive (after the 7-DoF alignment sets its speed and
+    direction), and on a drive turning 0.3 degrees per metre it misses all the turning: r_err 30 deg / 100 m."""
+    line = od.constant_velocity_poses(350)
+    assert line.shape == (350, 4, 4) and np.array_equal(line[:, :3, :3], np.tile(np.eye(3), (350, 1, 1)))
+    straight = _similarity(_straight(350, 0.8), _rot([0, 1, 0], 0.4), 1.0, np.array([3.0, 0.0, -2.0]))
+    on_straight = od.kitti_odometry_errors(straight, line)
+    assert on_straight["t_err"] < 1e-6 and on_straight["r_err"] < 1e-4  # acos near 1: round-off only
+    on_curve = od.kitti_odometry_errors(_curve(350), line)
+    # each segment ends one frame past its length (the devkit's strict rule): 30.3 / 100 m, 60.3 / 200 m, ...
+    assert 30.1 < on_curve["r_err"] <= 30.3 and on_curve["t_err"] > 10.0
+    with pytest.raises(ValueError, match="at least one frame"):
+        od.constant_velocity_poses(0)

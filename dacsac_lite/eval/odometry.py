@@ -24,6 +24,9 @@ Before step 3, the whole predicted trajectory is aligned to the ground truth (as
 `kitti-odom-eval` of Zhan et al.): `"7dof"` Umeyama similarity (rotation, translation, scale), `"6dof"` Umeyama
 without scale, `"scale"` least-squares scale of the raw positions, or `None`. The devkit's segment errors are
 invariant to a rigid motion of the whole trajectory, so only the scale of the alignment changes t_err.
+
+Baseline (`constant_velocity_poses`): a camera that drives straight on at a constant speed, scored by the same
+metrics after the same alignment. A trajectory that does not beat it has learned nothing about the motion.
 """
 
 from __future__ import annotations
@@ -57,6 +60,19 @@ def relative_poses(poses: np.ndarray) -> np.ndarray:
     """Relative motions T_{i->i+1} = inv(c2w_{i+1}) c2w_i [N-1,4,4] of a camera-to-world trajectory [N,4,4]."""
     poses = check_poses("poses", poses)
     return invert_poses(poses[1:]) @ poses[:-1]
+
+
+def constant_velocity_poses(num_frames: int) -> np.ndarray:
+    """The constant-velocity baseline: camera-to-world [N,4,4] of a camera going one unit a frame along its +z, no turn.
+
+    >>> constant_velocity_poses(3)[:, 2, 3]  # the alignment (7-DoF or scale) sets the speed and the direction
+    array([0., 1., 2.])
+    """
+    if num_frames < 1:
+        raise ValueError(f"need at least one frame, got {num_frames}")
+    poses = np.tile(np.eye(4), (num_frames, 1, 1))
+    poses[:, 2, 3] = np.arange(num_frames)
+    return poses
 
 
 # ----------------------------------------------------------------------------------------------
