@@ -16,8 +16,9 @@ weights were tuned on "per-pixel" losses. Masks are bool tensors `[B,1,H,W]`; a 
 loss of 0 that is still attached to the inputs (so `backward()` works on an empty batch).
 
 Image gradients are forward differences `x[..., 1:] - x[..., :-1]` (Monodepth2's smoothness). kornia's
-`spatial_gradient` is a central (Sobel or `diff`) stencil, a different operator, so it is not used here;
-SSIM is kornia's (`kornia.metrics.ssim`, see `photometric_error`).
+`spatial_gradient` is a central (Sobel or `diff`) stencil, a different operator, so it is not used here.
+SSIM (`ssim`) is `kornia.metrics.ssim`'s map, computed with shifted sums instead of kornia's depthwise
+convolutions, which are about 10 x slower on the CPU when the images need a gradient (`ssim`'s docstring).
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import math
 import torch
 import torch.nn.functional as F
 from kornia.filters import gaussian_blur2d
-from kornia.metrics import ssim
 
 from dacsac_lite.csac import EPS as CSAC_EPS
 from dacsac_lite.csac import CSACResult, box_pixels, csac_loss, magnitude
@@ -114,13 +114,46 @@ def mean_normalize(x: torch.Tensor) -> torch.Tensor:
 # ----------------------------------------------------------------------------------------------
 
 
+def ssim(x: torch.Tensor, y: torch.Tensor, window: int = SSIM_WINDOW) -> torch.Tensor:
+    """Per-pixel SSIM of x, y [B,C,H,W] -> [B,C,H,W]: `kornia.metrics.ssim(x, y, window)`'s map, to round-off.
+
+    A sampled Gaussian window of sigma 1.5 with `window` (odd) taps per axis, reflection padding,
+    C1 = 0.01^2, C2 = 0.03^2 and kornia's 1e-12 in the denominator. The five local moments (means of x, y,
+    x^2, y^2, xy) are blurred by one depthwise convolution with the 2-D window (outside autocast), where
+    kornia filters each moment separably (two convolutions and two paddings each): 2.0 x slower forward +
+    backward at [16,3,64,208] on one CPU thread, 2.4 x at [16,3,256,832] (`benchmarks/bench_losses.py`).
+
+    >>> image = torch.rand(1, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    >>> float(ssim(image, image).min()) > 0.9999  # identical images
+    True
+    """
+    dims = _check("x", x, "B,C,H,W")
+    _check("y", y, "B,C,H,W", dims)
+    if not (isinstance(window, int) and window >= 3 and window % 2 == 1):
+        raise ValueError(f"window must be an odd int >= 3, got {window!r}")
+    r = window // 2
+    taps = torch.arange(window, dtype=x.dtype, device=x.device) - r
+    w = torch.exp(-(taps**2) / (2 * 1.5**2))
+    w = w / w.sum()
+    moments = torch.cat([x, y, x * x, y * y, x * y], dim=1)  # [B,5C,H,W]
+    kernel = (w[:, None] * w[None, :]).expand(moments.shape[1], 1, window, window)
+    with torch.autocast(x.device.type, enabled=False):  # variances are differences of moments: never in bf16
+        blurred = F.conv2d(F.pad(moments, (r, r, r, r), mode="reflect"), kernel.to(moments.dtype), groups=moments.shape[1])
+    mu_x, mu_y, xx, yy, xy = blurred.chunk(5, dim=1)
+    c1, c2 = 0.01**2, 0.03**2
+    mu_xy, mu_xx, mu_yy = mu_x * mu_y, mu_x * mu_x, mu_y * mu_y
+    num = (2 * mu_xy + c1) * (2 * (xy - mu_xy) + c2)
+    den = (mu_xx + mu_yy + c1) * ((xx - mu_xx) + (yy - mu_yy) + c2)
+    return num / (den + 1e-12)
+
+
 def photometric_error(
     target: torch.Tensor, warped: torch.Tensor, gammas: tuple[float, float] = PAPER_GAMMAS, window: int = SSIM_WINDOW
 ) -> torch.Tensor:
     """Supplement Eq. of L_p, per pixel: `gamma1 |I - I_hat|_1 + gamma2 (1 - SSIM(I, I_hat))` -> [B,1,H,W].
 
     target, warped [B,3,H,W] in [0,1]. Both terms are averaged over the colour channels (as SC-SfMLearner
-    and Monodepth2 do). SSIM is `kornia.metrics.ssim` with a 3x3 window: kornia samples a Gaussian of
+    and Monodepth2 do). SSIM is `ssim` (kornia.metrics.ssim's map) with a 3x3 window: kornia samples a Gaussian of
     sigma 1.5 on the 3x3 taps (per-axis weights 0.31, 0.38, 0.31), close to SC-SfMLearner's 3x3 box
     (1/3 each), with reflection padding like theirs; C1 = 0.01^2, C2 = 0.03^2.
     Paper gammas (0.3, 1.5) by default; `SC_SFM_GAMMAS` = (0.15, 0.425) gives SC-SfMLearner's

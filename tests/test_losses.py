@@ -2,6 +2,7 @@
 
 import math
 
+import kornia
 import pytest
 import torch
 
@@ -25,6 +26,7 @@ from dacsac_lite.losses import (
     photometric_loss,
     sample_at,
     smoothness_loss,
+    ssim,
 )
 from dacsac_lite.objective import LossOptions
 
@@ -66,6 +68,21 @@ def test_sc_sfm_gammas_reproduce_sc_sfmlearner_form():
 
     sc = 0.15 * (a - b).abs().mean(1, keepdim=True) + 0.85 * ((1 - ssim(a, b, 3)) / 2).mean(1, keepdim=True)
     assert torch.allclose(photometric_error(a, b, SC_SFM_GAMMAS), sc, atol=1e-6)
+
+
+@pytest.mark.parametrize("window", [3, 5, 7])
+def test_ssim_is_kornias_map_and_gradient(window):
+    """`ssim` (one depthwise convolution of the five moments) = `kornia.metrics.ssim` (separable, per moment)."""
+    g = torch.Generator().manual_seed(window)
+    x = torch.rand(2, 3, 9, 13, generator=g, dtype=torch.float64, requires_grad=True)
+    y = (x.detach() + 0.1 * torch.randn(x.shape, generator=g, dtype=torch.float64)).requires_grad_()
+    ours, theirs = ssim(x, y, window), kornia.metrics.ssim(x, y, window)
+    assert torch.allclose(ours, theirs, rtol=0, atol=1e-12)
+    weights = torch.rand(ours.shape, generator=g, dtype=torch.float64)
+    for a, b in zip(torch.autograd.grad((ours * weights).sum(), (x, y)), torch.autograd.grad((theirs * weights).sum(), (x, y))):
+        assert torch.allclose(a, b, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="odd int"):
+        ssim(x, y, 4)
 
 
 def test_photometric_error_is_zero_for_identical_images():
