@@ -121,7 +121,7 @@ def ssim(x: torch.Tensor, y: torch.Tensor, window: int = SSIM_WINDOW) -> torch.T
     C1 = 0.01^2, C2 = 0.03^2 and kornia's 1e-12 in the denominator. The five local moments (means of x, y,
     x^2, y^2, xy) are blurred by one depthwise convolution with the 2-D window (outside autocast), where
     kornia filters each moment separably (two convolutions and two paddings each): 2.0 x slower forward +
-    backward at [16,3,64,208] on one CPU thread, 2.4 x at [16,3,256,832] (`benchmarks/bench_losses.py`).
+    backward at [16,3,64,208] on one CPU thread, 2.4-2.7 x at [16,3,256,832] (`benchmarks/bench_losses.py`).
 
     >>> image = torch.rand(1, 3, 8, 8, generator=torch.Generator().manual_seed(0))
     >>> float(ssim(image, image).min()) > 0.9999  # identical images
