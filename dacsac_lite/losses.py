@@ -17,8 +17,9 @@ loss of 0 that is still attached to the inputs (so `backward()` works on an empt
 
 Image gradients are forward differences `x[..., 1:] - x[..., :-1]` (Monodepth2's smoothness). kornia's
 `spatial_gradient` is a central (Sobel or `diff`) stencil, a different operator, so it is not used here.
-SSIM (`ssim`) is `kornia.metrics.ssim`'s map, computed with shifted sums instead of kornia's depthwise
-convolutions, which are about 10 x slower on the CPU when the images need a gradient (`ssim`'s docstring).
+SSIM (`ssim`) is `kornia.metrics.ssim`'s map, computed with one depthwise convolution of its five moments
+instead of kornia's separable filtering of each, which is about 2 x slower on the CPU when the images need a
+gradient (`ssim`'s docstring).
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ from dacsac_lite.box_search import GEOMETRIC_WEIGHT, SEARCH_MARGIN
 from dacsac_lite.losses import INCONSISTENCY_THRESHOLD
 from dacsac_lite.objective import LossOptions
 from dacsac_lite.pipeline import DEFAULT_HEIGHT_PRIOR, DEFAULT_SPLAT_UPSCALE, check_box_options
-from dacsac_lite.train.phases import GROUP_SYMBOLS, get_phase
+from dacsac_lite.train.phases import get_phase
 
 
 @dataclass
@@ -178,9 +178,12 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"need model.height_prior > 0, model.splat_upscale >= 1, model.inconsistency_threshold > 0, got {m}")
     if not set(t.oracle) <= {"depth", "pose"} or len(set(t.oracle)) != len(t.oracle):
         raise ValueError(f"train.oracle must list distinct ground truths from 'depth', 'pose', got {t.oracle}")
-    if not set(t.freeze) <= set(GROUP_SYMBOLS) or len(set(t.freeze)) != len(t.freeze):
-        raise ValueError(f"train.freeze must list distinct parameter groups from {list(GROUP_SYMBOLS)}, got {t.freeze}")
-    idle = [p for p in t.phases if not set(get_phase(p).trainable) - set(t.freeze)]
+    if len(set(t.freeze)) != len(t.freeze):
+        raise ValueError(f"train.freeze must list distinct parameter groups, got {t.freeze}")
+    try:
+        idle = [p for p in t.phases if not get_phase(p).without(t.freeze).trainable]
+    except ValueError as err:  # a name that is no parameter group
+        raise ValueError(f"train.freeze: {err}") from None
     if idle:
         raise ValueError(f"train.freeze {t.freeze} leaves phase(s) {idle} nothing to train")
     if cfg.model.dam_position not in ("last", "every", "none"):
