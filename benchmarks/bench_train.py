@@ -6,7 +6,7 @@ objective with the phase's weights, backward, gradient norm, Adam step) on one b
 snippets, after one warm-up step.
 
 Overhead ratio: the phase-3 step divided by forward + backward of the two networks alone on the same
-inputs (DepthNet on every frame, MotionNet `ego` on every ordered pair and `residual` on every pair, as
+inputs, each pair timed back to back, the median over the repeats (DepthNet on every frame, MotionNet `ego` on every ordered pair and `residual` on every pair, as
 the pipeline calls them, with the sum of their outputs as the loss). Everything between - the warps,
 the eight losses, CSAC, Adam - is the overhead (aim: at most 1.5).
 
@@ -14,6 +14,9 @@ Shares of a phase-3 step (issue 20): the forward time of the networks (DepthNet,
 the warps (stage-1 forward warp, final inverse warp), CSAC (L_mr), the other losses (the objective less CSAC),
 the box search (`model.box_search`, with `--config configs/reference.yaml`) and the rest (backward, gradient
 norm, Adam), each timed around its calls in one step (median of the repeats).
+
+Adam: one optimiser step over every parameter, PyTorch's per-tensor loop against the fused kernel that
+`trainer.make_optimizer` uses (the trainer's steps above use it too).
 
 Value checks (issue 20): a torch.profiler profile of one phase-3 step of the CPU preset, the self CPU time of
 the operators of the value checks (`isfinite`, `all`, `any`, `det`, `_local_scalar_dense` = `.item()` / `bool()`)
@@ -54,7 +57,7 @@ from dacsac_lite.data.synthetic import write_dataset
 from dacsac_lite.pipeline import default_pairs
 from dacsac_lite.train.config import load_config
 from dacsac_lite.train.phases import apply_phase
-from dacsac_lite.train.trainer import Trainer, TrainingObjective, phase_of
+from dacsac_lite.train.trainer import Trainer, TrainingObjective, make_optimizer, phase_of
 from dacsac_lite.train.validation import to_device
 
 RESULTS = Path(__file__).resolve().parent / "results" / "train.json"
@@ -84,7 +87,7 @@ def time_phase_steps(tr: Trainer, batch: dict, index: int, repeats: int) -> list
     """Seconds of `repeats` training steps of phase `index` (after one warm-up step)."""
     phase = phase_of(tr.cfg, index)
     params = apply_phase(phase, tr.model)
-    opt = torch.optim.Adam(params, lr=tr.cfg.train.lr)
+    opt = make_optimizer(params, tr.cfg.train)
     net = TrainingObjective(tr.model)
     times = []
     for i in range(repeats + 1):
@@ -125,6 +128,12 @@ def time_networks_alone(tr: Trainer, batch: dict, repeats: int) -> list[float]:
         if i > 0:
             times.append(time.perf_counter() - t0)
     return times
+
+
+def interleaved_ratios(tr: Trainer, batch: dict, repeats: int) -> list[float]:
+    """Phase-3 step / networks alone, `repeats` times, each pair timed back to back (a machine whose speed drifts
+    from minute to minute moves both alike)."""
+    return [time_phase_steps(tr, batch, 3, 1)[0] / time_networks_alone(tr, batch, 1)[0] for _ in range(repeats)]
 
 
 PARTS = {  # part of a step: the (owner, attribute) of the functions timed for it
@@ -169,7 +178,7 @@ def step_shares(tr: Trainer, batch: dict, repeats: int) -> dict[str, float]:
     """Share of a phase-3 step in nets, warps, CSAC, losses (forward) and the rest (backward, Adam); medians."""
     phase = phase_of(tr.cfg, 3)
     params = apply_phase(phase, tr.model)
-    opt = torch.optim.Adam(params, lr=tr.cfg.train.lr)
+    opt = make_optimizer(params, tr.cfg.train)
     net = TrainingObjective(tr.model)
     tr.train_step(net, phase, params, opt, batch)  # warm-up
     shares = []
@@ -190,7 +199,7 @@ def value_check_profile(tr: Trainer, batch: dict, debug: bool) -> dict:
     """Self CPU time of the value checks' operators in one profiled phase-3 step, and their share of the step."""
     phase = phase_of(tr.cfg, 3)
     params = apply_phase(phase, tr.model)
-    opt = torch.optim.Adam(params, lr=tr.cfg.train.lr)
+    opt = make_optimizer(params, tr.cfg.train)
     net = TrainingObjective(tr.model)
     previous = valuecheck.set_debug(debug)
     try:
@@ -205,6 +214,34 @@ def value_check_profile(tr: Trainer, batch: dict, debug: bool) -> dict:
     calls = {k: ops[k].count for k in VALUE_CHECK_OPS if k in ops}
     return {"debug": debug, "step_ms": total / 1000, "check_ops_ms": checks, "check_ops_calls": calls,
             "check_share": sum(checks.values()) * 1000 / total}
+
+
+def optimizer_step_ms(tr: Trainer, repeats: int) -> dict[str, float]:
+    """Milliseconds of one Adam step over every parameter of the model: PyTorch's per-tensor loop and the fused
+    kernel of `make_optimizer` (medians of `repeats` x 10 steps on random gradients)."""
+    params = list(tr.model.parameters())
+    grads = {p: torch.randn_like(p) for p in params}
+    saved = [p.detach().clone() for p in params]
+    out = {}
+    for name, fused in (("loop", False), ("fused", True)):
+        opt = torch.optim.Adam(params, lr=tr.cfg.train.lr, foreach=False, fused=fused or None)
+        for p in params:
+            p.grad = grads[p]
+        opt.step()
+        times = []
+        for _ in range(max(repeats, 3)):
+            _sync(tr.device)
+            t0 = time.perf_counter()
+            for _ in range(10):
+                opt.step()
+            _sync(tr.device)
+            times.append((time.perf_counter() - t0) * 100)
+        out[name] = statistics.median(times)
+        opt.zero_grad(set_to_none=True)
+    with torch.no_grad():
+        for p, value in zip(params, saved):
+            p.copy_(value)
+    return out
 
 
 def gpu_case(root: Path, batch: dict, repeats: int) -> dict:
@@ -223,7 +260,7 @@ def gpu_case(root: Path, batch: dict, repeats: int) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="CPU preset only, 1 repeat")
+    parser.add_argument("--quick", action="store_true", help="CPU preset only, 1 repeat (unless --repeats)")
     parser.add_argument("--repeats", type=int, help="timed steps per phase for every case (default: 5 lite, 1 paper)")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = PyTorch's default)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -239,7 +276,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{'case':<26}{'phase 1':>10}{'phase 2':>10}{'phase 3':>10}{'nets':>10}{'ratio':>8}   (s per step)")
     with tempfile.TemporaryDirectory() as tmp:
         for preset, height, width, batch_size, repeats in cases:
-            repeats = 1 if args.quick else (args.repeats or repeats)
+            repeats = args.repeats or (1 if args.quick else repeats)
             root = Path(tmp) / f"{preset}_{height}x{width}"
             write_dataset(root, 1, 3, height, width, seed=0, progress=False)
             tr = make_trainer(root, preset, height, width, batch_size, args.device, bf16=False, config=args.config)
@@ -247,9 +284,12 @@ def main(argv: list[str] | None = None) -> dict:
             steps = {f"phase{i}": statistics.median(time_phase_steps(tr, batch, i, repeats)) for i in (1, 2, 3)}
             nets = statistics.median(time_networks_alone(tr, batch, repeats))
             name = f"{preset} {width}x{height} b{batch_size}"
-            case = {**steps, "networks_alone": nets, "overhead_ratio": steps["phase3"] / nets, "repeats": repeats,
+            ratios = interleaved_ratios(tr, batch, repeats)
+            case = {**steps, "networks_alone": nets, "overhead_ratio": statistics.median(ratios),
+                    "overhead_ratios": ratios, "repeats": repeats,
                     "steps_per_s": {k: 1.0 / v for k, v in steps.items()},
-                    "phase3_shares": step_shares(tr, batch, repeats)}
+                    "phase3_shares": step_shares(tr, batch, repeats),
+                    "adam_step_ms": optimizer_step_ms(tr, repeats)}
             if preset == "lite":
                 case["value_checks"] = [value_check_profile(tr, batch, debug) for debug in (True, False)]
             if args.device == "cuda" and preset == "paper":
@@ -258,6 +298,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{name:<26}" + "".join(f"{steps[k]:>10.3f}" for k in steps) + f"{nets:>10.3f}{case['overhead_ratio']:>8.2f}")
             print("   steps/s " + "  ".join(f"{k} {v:.2f}" for k, v in case["steps_per_s"].items())
                   + "   phase-3 shares " + "  ".join(f"{k} {100 * v:.1f} %" for k, v in case["phase3_shares"].items()))
+            print("   Adam step over all parameters: " + "  ".join(f"{k} {v:.1f} ms" for k, v in case["adam_step_ms"].items()))
             for vc in case.get("value_checks", []):
                 print(f"   value checks ({'debug: every call' if vc['debug'] else 'default: public entry only'}): "
                       f"{100 * vc['check_share']:.2f} % of a {vc['step_ms']:.0f} ms profiled step, calls {vc['check_ops_calls']}")

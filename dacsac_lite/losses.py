@@ -136,10 +136,11 @@ def ssim(x: torch.Tensor, y: torch.Tensor, window: int = SSIM_WINDOW) -> torch.T
     taps = torch.arange(window, dtype=x.dtype, device=x.device) - r
     w = torch.exp(-(taps**2) / (2 * 1.5**2))
     w = w / w.sum()
-    moments = torch.cat([x, y, x * x, y * y, x * y], dim=1)  # [B,5C,H,W]
+    x, y = F.pad(torch.cat([x, y], dim=1), (r, r, r, r), mode="reflect").chunk(2, dim=1)  # [B,C,H+2r,W+2r] each
+    moments = torch.cat([x, y, x * x, y * y, x * y], dim=1)  # [B,5C,H+2r,W+2r]: the moments of the padded images
     kernel = (w[:, None] * w[None, :]).expand(moments.shape[1], 1, window, window)
     with torch.autocast(x.device.type, enabled=False):  # variances are differences of moments: never in bf16
-        blurred = F.conv2d(F.pad(moments, (r, r, r, r), mode="reflect"), kernel.to(moments.dtype), groups=moments.shape[1])
+        blurred = F.conv2d(moments, kernel.to(moments.dtype), groups=moments.shape[1])
     mu_x, mu_y, xx, yy, xy = blurred.chunk(5, dim=1)
     c1, c2 = 0.01**2, 0.03**2
     mu_xy, mu_xx, mu_yy = mu_x * mu_y, mu_x * mu_x, mu_y * mu_y

@@ -214,3 +214,21 @@ def test_one_loader_for_every_checkpoint_needs_no_imagenet_file(tmp_path):
     assert loaded_cfg.model.imagenet_weights is None and not loaded.training
     for a, b, c in zip(model.state_dict().values(), loaded.state_dict().values(), again.state_dict().values()):
         assert torch.equal(a, b) and torch.equal(a, c)
+
+
+def test_make_optimizer_is_adam_of_section_4_1_with_the_fused_kernel():
+    """Three steps of `make_optimizer` on a hand-made quadratic equal Adam's update rule written out (1e-6)."""
+    cfg = load_config(None, ["train.lr=0.1", "train.betas=[0.8,0.9]"])
+    w = torch.nn.Parameter(torch.tensor([1.0, -2.0, 3.0]))
+    opt = trainer_module.make_optimizer([w], cfg.train)
+    assert opt.defaults["fused"] and opt.defaults["lr"] == 0.1 and opt.defaults["betas"] == (0.8, 0.9)
+    x, m, v = torch.tensor([1.0, -2.0, 3.0]), torch.zeros(3), torch.zeros(3)
+    for t in range(1, 4):
+        opt.zero_grad()
+        (w**2).sum().backward()  # gradient 2 w
+        opt.step()
+        g = 2 * x
+        m, v = 0.8 * m + 0.2 * g, 0.9 * v + 0.1 * g**2
+        x = x - 0.1 * (m / (1 - 0.8**t)) / ((v / (1 - 0.9**t)).sqrt() + 1e-8)
+    assert torch.allclose(w.detach(), x, atol=1e-6)
+    assert 0.65 < float(w[0]) < 0.75  # three steps of about lr each from 1.0

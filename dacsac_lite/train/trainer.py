@@ -47,7 +47,7 @@ from dacsac_lite.objective import LossOptions, objective, ramped_weights
 from dacsac_lite.outputs import UsageError, is_empty
 from dacsac_lite.pipeline import DacsacModel, oracle_overrides
 from dacsac_lite.train.checkpoint import check_config, load_checkpoint, load_model, save_checkpoint, set_rng_state
-from dacsac_lite.train.config import Config, from_dict, save_config
+from dacsac_lite.train.config import Config, TrainConfig, from_dict, save_config
 from dacsac_lite.train.distributed import all_finite, barrier, init_distributed, pick_device
 from dacsac_lite.train.phases import Phase, apply_phase, get_phase
 from dacsac_lite.train.runlog import RunLog
@@ -58,6 +58,15 @@ from dacsac_lite.valuecheck import internal
 EPOCH_STRIDE = 1000  # data epoch of (phase p, epoch e) = p * EPOCH_STRIDE + e: new draws in every phase
 MAX_BAD_STEPS = 5  # skipped (non-finite) steps in a row that stop a run
 DIVERGENCE_FACTOR = 1e3  # a loss this many times the lowest of its phase warns
+
+
+def make_optimizer(params: Sequence[torch.nn.Parameter], train: TrainConfig) -> torch.optim.Adam:
+    """§4.1's Adam (`train.lr`, `train.betas`) over `params`, PyTorch's fused kernel (one pass over all the tensors).
+
+    The same update as PyTorch's per-tensor loop to float round-off, about 3x faster on one CPU thread over the
+    lite networks' 247 tensors (`benchmarks/bench_train.py`, "Adam step").
+    """
+    return torch.optim.Adam(params, lr=train.lr, betas=tuple(train.betas), fused=True)
 RUN_FILES = frozenset({"config.yaml", "log.jsonl", "last.pt", "phase1.pt", "phase2.pt", "phase3.pt", "tensorboard"})
 
 
@@ -243,7 +252,7 @@ class Trainer:
         t = self.cfg.train
         phase = phase_of(self.cfg, index)
         params = apply_phase(phase, self.model)
-        optimizer = torch.optim.Adam(params, lr=t.lr, betas=tuple(t.betas))
+        optimizer = make_optimizer(params, t)
         resuming = self._resume_state is not None and self.progress["phase"] == index
         if resuming:
             optimizer.load_state_dict(self._resume_state["optimizer"])
