@@ -18,7 +18,7 @@ mean +- std over the seeds; for each of the paper's claims (`CLAIMS`: Table 3's 
 Table 5's "CSAC's L_mr raises the moving IoU") the paired difference over the seeds is called "holds" when its
 mean exceeds its spread (and 1e-3), "reversed" when it is as far the other way. `--report JSON` reprints a run.
 
-Measured with 3 seeds (the six-part-car world; the demo's schedule, 250 + 100 + 50 steps of phases 1-3, batch 4,
+Measured with 3 seeds (the six-part-car world; the CPU preset's schedule, 250 + 100 + 50 steps of phases 1-3, batch 4,
 the paper's weights; 24 training streets of seed 1, validation on 72 snippets of 4 streets of seed 7; 2-core
 CPU shared with up to four other jobs, 4210 s in all):
 

@@ -247,16 +247,16 @@ Rung 1, EPE ratio / cosine / moving IoU at steps 200, 400, 600 of the motion pha
       foreground's 0.63 either. Motion along the road plane under a car is invisible to L_p (no texture) and to
       L_g (the moved pixel lands on the same plane at the depth it predicts), so nothing but sparsity cuts the
       mask there; lambda_mp 0.5 moves the IoU by less than its step-to-step spread (+-0.05).
-    rung 3, the demo's schedule, R + ms_norm l1, lambda_ms 10, lambda_mr 1.0 in phase 3 (lr 5e-4, the demo's;
+    rung 3, the CPU preset's schedule, R + ms_norm l1, lambda_ms 10, lambda_mr 1.0 in phase 3 (lr 5e-4, the demo's;
       n3_demo_recipe_msl1_10_mr1): end of phase 2 0.99 0.26 0.01, after phase 3 1.21 -0.13 0.26 (Otsu 0.33; depth
       AbsRel 0.34): the rung-1 gain does not reach the full pipeline, whose depth is the limit (below).
       The same with `loss.mr_gate` photometric (n3_demo_recipe_msl1_10_mr1_gate): end of phase 2 0.99 0.26 0.01,
       after phase 3 1.14 -0.10 0.11 (Otsu 0.33; depth AbsRel 0.30, objects 0.73): no gain either.
-    rung 3, the demo's schedule (250 + 100 + 50), R + rigid_boxes + motion_mask (n3_demo_rigid_mask): end of phase 2
+    rung 3, the CPU preset's schedule (250 + 100 + 50), R + rigid_boxes + motion_mask (n3_demo_rigid_mask): end of phase 2
       1.00 -0.04 0.04, after phase 3 1.02 -0.26 0.34 (Otsu 0.31; depth AbsRel 0.46); R + rigid_boxes without the
       mask (n3_demo_rigid): 1.00 -0.08 0.00, then 1.01 -0.34 0.01 (Otsu 0.33; AbsRel 0.44): the field does not
       leave zero in phase 2 and phase 3 turns it the wrong way, as the dense field does; no gain.
-    rung 3, the demo's schedule (250 + 100 + 50), R + csac_attract 5 (n3_demo_recipe_attract5): end of phase 2
+    rung 3, the CPU preset's schedule (250 + 100 + 50), R + csac_attract 5 (n3_demo_recipe_attract5): end of phase 2
       1.00 0.27 0.06 (step 350), after phase 3 1.02 -0.14 0.55 (Otsu 0.33, box 0.62, true field 0.59; depth
       AbsRel 0.32): the IoU passes the Otsu foreground while the field points the wrong way. A rigid field per
       box is all the moving-car IoU asks for (it does not score the motion, nor static boxes that move): read
@@ -416,7 +416,7 @@ moving by up to 0.10 from one validation to the next): at step 150 the mask is 0
 600 (0.28 0.92 0.61), for seeds 1 and 2 on the EPE ratio and cosine (0.35 0.91, 0.28 0.93) but not the IoU
 (0.58, 0.59; seed 2 n1_p2_600_rigid_bsearch_s2 was at 0.61-0.62 at steps 500-550).
 
-    rung 3, the demo's schedule (250 + 100 + 50), R + rigid_boxes + motion_mask + box_search    end of phase 2    after phase 3
+    rung 3, the CPU preset's schedule (250 + 100 + 50), R + rigid_boxes + motion_mask + box_search    end of phase 2    after phase 3
     seed 0, the paper's phase-3 weights (n3_demo_rigid_bsearch; Otsu 0.33, true field 0.65)   0.74 0.61 0.47    0.95 0.60 0.05
     seed 1, lambda_mp 0.17 in phase 3 (n3_demo_rigid_bsearch_mp017_s1; Otsu 0.34-0.37)        0.87 0.34 0.32    0.81 0.57 0.15
     without box_search (n3_demo_rigid_mask, above; Otsu 0.31)                                  1.00 -0.04 0.04   1.02 -0.26 0.34
@@ -432,7 +432,7 @@ motion along the optical axis less well, and the field that phase 2 leaves (EPE 
 it in every variant tried: without lambda_mr the field falls to zero (EPE ratio 0.98-1.00, IoU 0.00-0.04, with
 lambda_mp 1.0 or 0.17), with lambda_g 30 (which trains the depth too in phase 3) it turns (cosine -0.02), and
 with Eq. 5 on, the parked cars' boxes move (static ratio 0.74, against 0.05 without lambda_mr). The rung-3
-target (EPE ratio <= 0.8 and IoU above the Otsu foreground's in the demo's budget) holds for seed 0 at the end of
+target (EPE ratio <= 0.8 and IoU above the Otsu foreground's in the CPU preset's budget) holds for seed 0 at the end of
 phase 2 (0.74, 0.47 against 0.33), not after phase 3 in any run.
 
 The mask from the search (`model.search_mask`, with `model.box_owner` depth; both options, off by default). A
@@ -474,7 +474,7 @@ approaching cars (0.38-0.46), 0.73 on the receding ones (0.79-0.82), length rati
 (the network's mask: 0.996), a nearer parked car mostly along its outline, where the bilinear samples of D1 mix its depth with
 the background's and a candidate lowers D_diff.
 
-    rung 3, the demo's schedule, R + rigid_boxes + motion_mask + box_search     end of phase 2     after phase 3
+    rung 3, the CPU preset's schedule, R + rigid_boxes + motion_mask + box_search     end of phase 2     after phase 3
     + box_owner depth + search_mask, seed 0 (n3_smaskd_s0; Otsu 0.33-0.34)       0.87 0.41 0.50     0.78 0.48 0.52
       seed 1 (n3_smaskd_s1; Otsu 0.34-0.38)                                      0.86 0.32 0.53     0.78 0.41 0.51
       seed 0 from scratch, the whole schedule (n3_demo_smaskd_s0)                0.87 0.41 0.50     0.78 0.48 0.52
@@ -539,7 +539,7 @@ reads a box's motion along the optical axis directly and a large weight is right
 found the cars the photometric error must lead. Trained with `model.search_weight` 3 and `model.search_margin`
 0.01 (phases 2 and 3 from the phase-1 weights above, `--init .../phase1.pt --set train.phases=[2,3]`):
 
-    rung 3, the demo's schedule, R + rigid_boxes + motion_mask + box_search + box_owner depth + search_mask
+    rung 3, the CPU preset's schedule, R + rigid_boxes + motion_mask + box_search + box_owner depth + search_mask
     + search_weight 3, search_margin 0.01      phase 2 step 0 (the search alone)   end of phase 2     after phase 3
     seed 0 (n3_gw3_s0; Otsu 0.33-0.34)         0.79 0.52 0.45                      0.67 0.58 0.48     0.62 0.72 0.50
     seed 1 (n3_gw3_s1; Otsu 0.34-0.37)         0.70 0.63 0.49                      0.71 0.71 0.56     0.67 0.64 0.53
@@ -550,7 +550,7 @@ found the cars the photometric error must lead. Trained with `model.search_weigh
     rung 1, R phase 2 + the same options and weights, 600 steps (n1_bs_sw3_s0)     step 0: 0.33 0.83 0.63    200: 0.36 0.83 0.61
       400: 0.35 0.85 0.63    600: 0.33 0.84 0.62 (every validation 0.27-0.36 / 0.82-0.90 / 0.61-0.63; at weight 100: 0.27 0.89 0.65)
 
-The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu foreground's, after the demo's schedule) holds on all three
+The rung-3 target (EPE ratio <= 0.8, IoU above the Otsu foreground's, after the CPU preset's schedule) holds on all three
 seeds, seed 2 by 0.02, and rung 1 keeps its target with the same weights (the demo itself with all of it, its 5
 training streets and 1 validation street, `dacsac-lite demo --set ...`: EPE ratio 0.94, cosine 0.41, IoU 0.56,
 Otsu 0.32, depth AbsRel 0.21, 857 s beside other jobs, 699 s of CPU, with the search warping only box pixels;
@@ -577,7 +577,7 @@ seed 11, the first 4 of the 12 above: 0.78 / 0.78 / 0.89.) The parked cars move 
 against 0.59-0.68 with the defaults, on the ladder's streets).
 Every validation of the three runs: EPE ratio 0.62-0.91, IoU 0.45-0.56.
 
-Rungs 2 and 3 (phase 1 of 250 steps first, the demo's; then 400 steps of phase 2 and 200 of phase 3):
+Rungs 2 and 3 (phase 1 of 250 steps first, the CPU preset's; then 400 steps of phase 2 and 200 of phase 3):
 
     rung 2 (true pose), R: phase 1 leaves the depth at the constant solution (AbsRel 0.584, a constant's
         0.584): with metric poses and the initial ~0.2 m depth the DepthNet does not leave it in 250 steps;
@@ -655,7 +655,7 @@ def test(rung: int, checkpoint: Path, root: Path, out: Path, overrides: list[str
 def rung_config(rung: int, root: Path, out: Path, motion: dict[int, int], every: int, overrides: list[str]):
     """The Trainer config of rung 1-3: the demo's, with the oracle, the motion phases' lengths, validation cadence.
 
-    motion: {phase: steps} of the motion phases (2 and/or 3); rung 2 adds phase 1 (250 steps, the demo's),
+    motion: {phase: steps} of the motion phases (2 and/or 3); rung 2 adds phase 1 (250 steps, the CPU preset's),
     rung 3 phases 1 and 2 as the demo has them unless `motion` names phase 2.
     """
     steps = {**({1: 250} if rung in (2, 3) else {}), **({2: 100} if rung == 3 else {}), **motion}

@@ -8,7 +8,7 @@
 # The motion is the ladder's rung-3 recipe (benchmarks/bench_motion_ladder.py, chapter 06): each line below under
 # "departures" is a named option, and the paper's setting is one `--set` away (given beside it). With the paper's
 # settings the object motion field is not learned (rung 3: EPE ratio 0.94-1.0 of a zero field); with these it
-# is (0.62-0.78 on three seeds in the demo's 400 steps).
+# is (0.62-0.78 on three seeds in the CPU preset's 400 steps, the demo's schedule until session 35).
 data:
   root: out/reference_data
   height: 64

@@ -17,7 +17,7 @@
 # --set model.rigid_boxes=true --set model.motion_mask=true --set model.box_search=true --set model.box_owner=depth
 # --set model.search_mask=true) rung 1 reaches an EPE ratio of 0.25-0.27 and a moving IoU of 0.65 in 600 steps.
 # The full pipeline needs the search to trust the image more than the depth it has learned (add
-# --set model.search_weight=3 --set model.search_margin=0.01): in the demo's schedule on the ladder's 24 training and
+# --set model.search_weight=3 --set model.search_margin=0.01): in the CPU preset's schedule on the ladder's 24 training and
 # 4 validation streets 0.62-0.78 and 0.50-0.53 on three seeds of three (Otsu foreground 0.34-0.37; with the search's
 # defaults 0.78, 0.78, 0.94; bench_motion_ladder.py); on 36 held-out streets (`--test`, seeds 11-13) 0.68-0.83, the
 # mean of the three sets 0.78, 0.74, 0.78 (defaults 0.96-1.12). The demo itself (5 training streets, 1 validation

@@ -52,6 +52,9 @@ REFERENCE_CHECKPOINT = REPO / "data_samples" / "checkpoints" / "synthetic_lite.p
 RECIPE_CONFIG = REPO / "configs" / "reference.yaml"
 RECIPE_SECTIONS = ("model", "loss")
 TRAIN_SEQUENCES, TRAIN_FRAMES = 6, 20
+# the demo's schedule: phase 1 twice as long as configs/synthetic.yaml's [5, 2, 1] epochs (500 + 100 + 50 steps);
+# on three seeds the depth AbsRel 0.179 / 0.231 / 0.279 against 0.213 / 0.248 / 0.313 (session 35, README)
+DEMO_SCHEDULE = ("train.epochs=[10,2,1]",)
 
 
 def photometric_error(warped: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -168,14 +171,14 @@ def train_demo(
     """Synthetic data at the CPU preset's size, the three phases, evaluation; writes metrics.json, report.png, checkpoint.pt.
 
     The config is `configs/synthetic.yaml` with the recipe of `configs/reference.yaml` (`recipe_overrides`; not
-    with `paper`), then `overrides`: `section.key=value` changes (e.g. smaller settings for tests).
+    with `paper`) and the demo's schedule (`DEMO_SCHEDULE`), then `overrides`: `section.key=value` changes (e.g. smaller settings for tests).
     `reference`: a trained checkpoint scored on the same validation snippets (`metrics["reference"]`) and drawn
     beside the demo's model in report.png; skipped when missing or trained at another image size.
     """
     out = Path(out)
     start = time.perf_counter()
     recipe = [] if paper else recipe_overrides()
-    cfg = load_config(DEMO_CONFIG, [*recipe, f"data.root={out / 'train_data'}", f"train.out_dir={out / 'train'}",
+    cfg = load_config(DEMO_CONFIG, [*recipe, *DEMO_SCHEDULE, f"data.root={out / 'train_data'}", f"train.out_dir={out / 'train'}",
                                     f"train.seed={seed}", f"train.progress={str(progress).lower()}", *(overrides or [])])
     print("settings: " + ("the paper's (configs/synthetic.yaml)" if paper else
                           "configs/synthetic.yaml with the reference model's recipe (configs/reference.yaml)"))

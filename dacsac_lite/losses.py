@@ -119,10 +119,12 @@ def ssim(x: torch.Tensor, y: torch.Tensor, window: int = SSIM_WINDOW) -> torch.T
     """Per-pixel SSIM of x, y [B,C,H,W] -> [B,C,H,W]: `kornia.metrics.ssim(x, y, window)`'s map, to round-off.
 
     A sampled Gaussian window of sigma 1.5 with `window` (odd) taps per axis, reflection padding,
-    C1 = 0.01^2, C2 = 0.03^2 and kornia's 1e-12 in the denominator. The five local moments (means of x, y,
-    x^2, y^2, xy) are blurred by one depthwise convolution with the 2-D window (outside autocast), where
-    kornia filters each moment separably (two convolutions and two paddings each): 2.0 x slower forward +
-    backward at [16,3,64,208] on one CPU thread, 2.4-2.7 x at [16,3,256,832] (`benchmarks/bench_losses.py`).
+    C1 = 0.01^2, C2 = 0.03^2 and kornia's 1e-12 in the denominator. x and y are padded once (the moments of
+    the padded images are the padded moments: 2C channels to pad, not 5C), and the five local moments (means
+    of x, y, x^2, y^2, xy) are blurred by one depthwise convolution with the 2-D window (outside autocast),
+    where kornia filters each moment separably (two convolutions and two paddings each): kornia is 1.6-2.0 x
+    slower forward + backward at [16,3,64,208] on one CPU thread, 2.1-2.7 x at [16,3,256,832]
+    (`benchmarks/bench_losses.py`, over several runs on a machine whose speed swings).
 
     >>> image = torch.rand(1, 3, 8, 8, generator=torch.Generator().manual_seed(0))
     >>> float(ssim(image, image).min()) > 0.9999  # identical images
