@@ -16,6 +16,7 @@ from dacsac_lite.data.folders import (
     collate_snippets,
     flip_item,
     jitter_images,
+    resize_batch,
     resize_item,
     scale_crop_item,
 )
@@ -339,6 +340,20 @@ def test_collate_snippets(root):
         collate_snippets([])
     loader = torch.utils.data.DataLoader(ds, batch_size=3, collate_fn=collate_snippets)
     assert next(iter(loader))["images"].shape == (3, 3, 3, H, W)
+
+
+def test_resize_batch_resizes_every_snippet_with_its_k_and_boxes(root):
+    ds = SequenceFolder(root, split="train")
+    batch = resize_batch(collate_snippets([ds[0], ds[4]]), 16, 27)
+    assert batch["images"].shape == (2, 3, 3, 16, 27) and batch["gt_depth"].shape == (2, 3, 1, 16, 27)
+    sx, sy = (27 - 1) / (W - 1), (16 - 1) / (H - 1)  # the outer pixel centres kept
+    assert batch["K"][:, 0, 0].tolist() == pytest.approx([30.0 * sx] * 2, rel=1e-6)
+    assert batch["K"][:, 1, 1].tolist() == pytest.approx([28.0 * sy] * 2, rel=1e-6)
+    for i, j in enumerate([0, 4]):
+        assert torch.allclose(batch["boxes"][i][0], ds[j]["boxes"][0] * torch.tensor([sx, sy, sx, sy]), atol=1e-5)
+    assert batch["sequence"] == ["seq_a", "seq_b"] and batch["frame"].tolist() == [1, 2]
+    err, n = _static_error({k: v[1] for k, v in batch.items()})  # the second snippet still warps onto itself
+    assert err < 0.04 and n > 0.7 * 16 * 27
 
 
 def test_resize_item_is_a_no_op_at_the_same_size(root):

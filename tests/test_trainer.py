@@ -61,6 +61,22 @@ def test_phase2_trains_motion_only(data_root, tmp_path):
     assert any(k.startswith("ego_decoder.") for k in changed) and any(k.startswith("encoder.") for k in changed)
 
 
+def test_data_scales_cycle_the_batch_size_over_the_steps(data_root, tmp_path, monkeypatch):
+    tr = Trainer(tiny(data_root, tmp_path, "train.phases=[1]", "train.epochs=[5, 0, 0]", "data.scales=[1.0, 0.85]",
+                       "data.augment=false"))
+    sizes, train_step = [], tr.train_step
+    monkeypatch.setattr(tr, "train_step", lambda net, phase, params, opt, batch: (
+        sizes.append((tuple(batch["images"].shape[-2:]), float(batch["K"][0, 0, 0]))), train_step(net, phase, params, opt, batch))[1])
+    tr.fit()
+    focal = sizes[0][1]
+    assert [s for s, _ in sizes] == [(40, 64), (34, 54), (40, 64), (34, 54), (40, 64)]
+    assert sizes[1][1] == pytest.approx(focal * 53 / 63, rel=1e-6)  # K of the resized frames: outer centres kept
+    with pytest.raises(ValueError, match="data.scales"):
+        tiny(data_root, tmp_path, "data.scales=[1.0, 1.5]")
+    with pytest.raises(ValueError, match="smaller than 16"):
+        tiny(data_root, tmp_path, "data.scales=[0.3]")
+
+
 def test_freeze_leaves_the_motion_network_untrained(data_root, tmp_path):
     """train.freeze (fine-tuning DepthNet only): phase 1 changes DepthNet, not one number of MotionNet."""
     freeze = "train.freeze=[motion_encoder, ego_decoder]"

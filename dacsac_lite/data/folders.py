@@ -327,6 +327,12 @@ def _cast(item: dict, seq: Path, size: tuple[int, int]) -> dict:
     return item
 
 
+def resize_batch(batch: dict, height: int, width: int) -> dict:
+    """A collated batch (images [B,S,3,H,W]) with every snippet resized by `resize_item` -> images [B,S,3,height,width]."""
+    items = [{key: value[i] for key, value in batch.items()} for i in range(len(batch["boxes"]))]
+    return collate_snippets([resize_item(item, height, width) for item in items])
+
+
 def collate_snippets(items: list[dict]) -> dict:
     """Batch items: tensors stacked to [B,...], `boxes` a list of B lists of S tensors, names a list."""
     if not items:

@@ -43,6 +43,10 @@ class DataConfig:
     snippet_length: int = 3  # target = middle frame, the others are sources
     augment: bool = True  # SC-SfMLearner: random horizontal flip, random scale (1-1.15) and crop
     box_margin: float = 0.1  # each box grows by a random margin up to this fraction of its size (§4.1)
+    # resize factor of the training batches, cycled over a phase's steps (step k: scales[k % len(scales)]);
+    # [1.0] = every step at height x width (the paper); e.g. [1.0, 0.625]: every other step at 5/8 the size
+    # (a departure, mixed resolution: a wider capture range for the photometric loss). Validation: full size.
+    scales: list[float] = field(default_factory=lambda: [1.0])
     num_workers: int = 0
 
 
@@ -171,6 +175,10 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"need data.height, data.width >= 16 and data.snippet_length >= 2, got {d}")
     if not 0 <= d.box_margin <= 1:
         raise ValueError(f"data.box_margin must be in [0, 1], got {d.box_margin}")
+    if not d.scales or not all(isinstance(x, (int, float)) and 0 < x <= 1 for x in d.scales):
+        raise ValueError(f"data.scales must be a non-empty list of factors in (0, 1], got {d.scales}")
+    if min(round(x * d.height) for x in d.scales) < 16 or min(round(x * d.width) for x in d.scales) < 16:
+        raise ValueError(f"data.scales {d.scales} make batches smaller than 16 pixels at {d.height}x{d.width}")
     m = cfg.model
     if not (m.residual_scale > 0 and m.residual_scale != float("inf")):
         raise ValueError(f"model.residual_scale must be a positive finite number, got {m.residual_scale}")
@@ -339,7 +347,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
     "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.height_depth": "box", "loss.ramp_steps": {}, "train.oracle": [],
-    "train.freeze": [],
+    "train.freeze": [], "data.scales": [1.0],
 }
 
 

@@ -41,7 +41,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
-from dacsac_lite.data.folders import SequenceFolder, collate_snippets
+from dacsac_lite.data.folders import SequenceFolder, collate_snippets, resize_batch
 from dacsac_lite.nets import DepthNet, MotionNet
 from dacsac_lite.objective import LossOptions, objective, ramped_weights
 from dacsac_lite.outputs import UsageError, is_empty
@@ -272,6 +272,7 @@ class Trainer:
                         return False
                     step = self.progress["epoch"] * self.sampler.steps_per_epoch + self.progress["step"]
                     weights = ramped_weights(phase.weights, self.cfg.loss.ramp_steps, step)
+                    batch = self._at_scale(batch, step)
                     loss = self.train_step(net, phase.with_weights(weights), params, optimizer, batch)
                     self.progress["step"] += 1
                     self.progress["global_step"] += 1
@@ -287,6 +288,15 @@ class Trainer:
         self._save(optimizer, f"phase{index}.pt")
         self._save(optimizer, "last.pt")
         return True
+
+    def _at_scale(self, batch: dict, step: int) -> dict:
+        """The batch of step `step` of a phase at its factor of `data.scales` (cycled; 1.0: unchanged)."""
+        scales = self.cfg.data.scales
+        factor = scales[step % len(scales)]
+        if factor == 1.0:
+            return batch
+        H, W = batch["images"].shape[-2:]
+        return resize_batch(batch, round(factor * H), round(factor * W))
 
     def _wrap(self) -> torch.nn.Module:
         """`TrainingObjective`, inside DistributedDataParallel in a multi-process run (per phase: trainable sets differ)."""
