@@ -52,9 +52,10 @@ REFERENCE_CHECKPOINT = REPO / "data_samples" / "checkpoints" / "synthetic_lite.p
 RECIPE_CONFIG = REPO / "configs" / "reference.yaml"
 RECIPE_SECTIONS = ("model", "loss")
 TRAIN_SEQUENCES, TRAIN_FRAMES = 6, 20
-# the demo's schedule: phase 1 twice as long as configs/synthetic.yaml's [5, 2, 1] epochs (500 + 100 + 50 steps);
-# on three seeds the depth AbsRel 0.179 / 0.231 / 0.279 against 0.213 / 0.248 / 0.313 (session 35, README)
-DEMO_SCHEDULE = ("train.epochs=[10,2,1]",)
+# the demo's schedule: phases 1 and 2 twice as long as configs/synthetic.yaml's [5, 2, 1] epochs (500 + 200 + 50
+# steps); on three seeds (0, 1, 2) AbsRel 0.181 / 0.238 / 0.266 and EPE ratio 0.684 / 0.929 / 0.743, against
+# 0.213 / 0.248 / 0.313 and 0.757 / 1.045 / 0.674 with [5, 2, 1] (README, "What the demo gives")
+DEMO_SCHEDULE = ("train.epochs=[10,4,1]",)
 
 
 def photometric_error(warped: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -67,7 +67,7 @@ def test_metrics_are_finite_and_beat_a_constant_depth(demo):
         assert key in metrics, key
     assert metrics["motion_epe_zero"] > 0 and metrics["motion_epe_ratio"] > 0  # moving cars are in view
     # the recipe's boxes move as one: the CSAC inliers beat the Otsu foreground even here (measured 0.746 vs 0.371;
-    # the EPE ratio, 1.10 at this size, needs the full demo: 0.757 there, README)
+    # the EPE ratio, 1.10 at this size, needs the full demo: 0.684 there, README)
     assert metrics["motion_iou"] > metrics["motion_iou_otsu"]
 
 
