@@ -45,7 +45,8 @@ class DataConfig:
     box_margin: float = 0.1  # each box grows by a random margin up to this fraction of its size (§4.1)
     # resize factor of the training batches, cycled over a phase's steps (step k: scales[k % len(scales)]);
     # [1.0] = every step at height x width (the paper); e.g. [1.0, 0.625]: every other step at 5/8 the size
-    # (a departure, mixed resolution: a wider capture range for the photometric loss). Validation: full size.
+    # (a departure, mixed resolution: a wider capture range for the photometric loss; measured: the cars 0.03-0.04
+    # AbsRel nearer, the rest a little worse, data_samples/checkpoints/README.md). Validation: full size.
     scales: list[float] = field(default_factory=lambda: [1.0])
     num_workers: int = 0
 

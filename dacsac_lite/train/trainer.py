@@ -58,6 +58,7 @@ from dacsac_lite.valuecheck import internal
 EPOCH_STRIDE = 1000  # data epoch of (phase p, epoch e) = p * EPOCH_STRIDE + e: new draws in every phase
 MAX_BAD_STEPS = 5  # skipped (non-finite) steps in a row that stop a run
 DIVERGENCE_FACTOR = 1e3  # a loss this many times the lowest of its phase warns
+RUN_FILES = frozenset({"config.yaml", "log.jsonl", "last.pt", "phase1.pt", "phase2.pt", "phase3.pt", "tensorboard"})
 
 
 def make_optimizer(params: Sequence[torch.nn.Parameter], train: TrainConfig) -> torch.optim.Adam:
@@ -67,7 +68,6 @@ def make_optimizer(params: Sequence[torch.nn.Parameter], train: TrainConfig) -> 
     lite networks' 247 tensors (`benchmarks/bench_train.py`, "Adam step").
     """
     return torch.optim.Adam(params, lr=train.lr, betas=tuple(train.betas), fused=True)
-RUN_FILES = frozenset({"config.yaml", "log.jsonl", "last.pt", "phase1.pt", "phase2.pt", "phase3.pt", "tensorboard"})
 
 
 class TrainingDiverged(RuntimeError):
