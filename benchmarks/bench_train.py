@@ -6,8 +6,9 @@ objective with the phase's weights, backward, gradient norm, Adam step) on one b
 snippets, after one warm-up step.
 
 Overhead ratio: the phase-3 step divided by forward + backward of the two networks alone on the same
-inputs, each pair timed back to back, the median over the repeats (DepthNet on every frame, MotionNet `ego` on every ordered pair and `residual` on every pair, as
-the pipeline calls them, with the sum of their outputs as the loss). Everything between - the warps,
+inputs (DepthNet on every frame, MotionNet `ego` on every ordered pair and `residual` on every pair, as
+the pipeline calls them, with the sum of their outputs as the loss), each pair of the two timed back to back,
+the median over the repeats (the phase-3 time and the networks' are the medians of those pairs too). Everything between - the warps,
 the eight losses, CSAC, Adam - is the overhead (aim: at most 1.5).
 
 Shares of a phase-3 step (issue 20): the forward time of the networks (DepthNet, MotionNet ego and residual),
@@ -130,10 +131,10 @@ def time_networks_alone(tr: Trainer, batch: dict, repeats: int) -> list[float]:
     return times
 
 
-def interleaved_ratios(tr: Trainer, batch: dict, repeats: int) -> list[float]:
-    """Phase-3 step / networks alone, `repeats` times, each pair timed back to back (a machine whose speed drifts
-    from minute to minute moves both alike)."""
-    return [time_phase_steps(tr, batch, 3, 1)[0] / time_networks_alone(tr, batch, 1)[0] for _ in range(repeats)]
+def interleaved_times(tr: Trainer, batch: dict, repeats: int) -> list[tuple[float, float]]:
+    """Seconds of (a phase-3 step, the networks alone), `repeats` pairs, each pair timed back to back (a machine
+    whose speed drifts from minute to minute moves both alike)."""
+    return [(time_phase_steps(tr, batch, 3, 1)[0], time_networks_alone(tr, batch, 1)[0]) for _ in range(repeats)]
 
 
 PARTS = {  # part of a step: the (owner, attribute) of the functions timed for it
@@ -281,10 +282,12 @@ def main(argv: list[str] | None = None) -> dict:
             write_dataset(root, 1, 3, height, width, seed=0, progress=False)
             tr = make_trainer(root, preset, height, width, batch_size, args.device, bf16=False, config=args.config)
             batch = collate_snippets([tr.train_set[0]] * batch_size)
-            steps = {f"phase{i}": statistics.median(time_phase_steps(tr, batch, i, repeats)) for i in (1, 2, 3)}
-            nets = statistics.median(time_networks_alone(tr, batch, repeats))
+            steps = {f"phase{i}": statistics.median(time_phase_steps(tr, batch, i, repeats)) for i in (1, 2)}
+            pairs = interleaved_times(tr, batch, repeats)
+            steps["phase3"] = statistics.median(step for step, _ in pairs)
+            nets = statistics.median(n for _, n in pairs)
+            ratios = [step / n for step, n in pairs]
             name = f"{preset} {width}x{height} b{batch_size}"
-            ratios = interleaved_ratios(tr, batch, repeats)
             case = {**steps, "networks_alone": nets, "overhead_ratio": statistics.median(ratios),
                     "overhead_ratios": ratios, "repeats": repeats,
                     "steps_per_s": {k: 1.0 / v for k, v in steps.items()},

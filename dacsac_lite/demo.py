@@ -172,7 +172,8 @@ def train_demo(
     """Synthetic data at the CPU preset's size, the three phases, evaluation; writes metrics.json, report.png, checkpoint.pt.
 
     The config is `configs/synthetic.yaml` with the recipe of `configs/reference.yaml` (`recipe_overrides`; not
-    with `paper`) and the demo's schedule (`DEMO_SCHEDULE`), then `overrides`: `section.key=value` changes (e.g. smaller settings for tests).
+    with `paper`) and the demo's schedule (`DEMO_SCHEDULE`), then `overrides`: `section.key=value` changes
+    (e.g. smaller settings for tests).
     `reference`: a trained checkpoint scored on the same validation snippets (`metrics["reference"]`) and drawn
     beside the demo's model in report.png; skipped when missing or trained at another image size.
     """

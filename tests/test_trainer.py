@@ -65,8 +65,12 @@ def test_data_scales_cycle_the_batch_size_over_the_steps(data_root, tmp_path, mo
     tr = Trainer(tiny(data_root, tmp_path, "train.phases=[1]", "train.epochs=[5, 0, 0]", "data.scales=[1.0, 0.85]",
                        "data.augment=false"))
     sizes, train_step = [], tr.train_step
-    monkeypatch.setattr(tr, "train_step", lambda net, phase, params, opt, batch: (
-        sizes.append((tuple(batch["images"].shape[-2:]), float(batch["K"][0, 0, 0]))), train_step(net, phase, params, opt, batch))[1])
+
+    def recording_step(net, phase, params, opt, batch):
+        sizes.append((tuple(batch["images"].shape[-2:]), float(batch["K"][0, 0, 0])))
+        return train_step(net, phase, params, opt, batch)
+
+    monkeypatch.setattr(tr, "train_step", recording_step)
     tr.fit()
     focal = sizes[0][1]
     assert [s for s, _ in sizes] == [(40, 64), (34, 54), (40, 64), (34, 54), (40, 64)]
