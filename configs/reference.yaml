@@ -3,8 +3,9 @@
 # (scripts/train_reference.sh writes them and evaluates on 8 streets of another seed). Meant for a GPU
 # machine (`train.device: auto`); on the 2-core CPU it takes about six hours of one core and resumes exactly
 # (`--resume`). The shipped data_samples/checkpoints/synthetic_lite.pt is a shorter schedule of this config,
-# 4800 + 200 + 200 steps (`train.epochs=[24,1,1]`, `train.samples_per_epoch=800`; 47 min of one core): its
-# README has the command and its numbers on held-out streets.
+# 4800 + 200 + 200 steps (`train.epochs=[24,1,1]`, `train.samples_per_epoch=800`; 47 min of one core), on 7
+# streets of seed 7 (a data folder written by an earlier script): its README has the commands and its numbers on
+# held-out streets, and those of the same schedule on the 48 streets.
 # The motion is the ladder's rung-3 recipe (benchmarks/bench_motion_ladder.py, chapter 06): each line below under
 # "departures" is a named option, and the paper's setting is one `--set` away (given beside it). With the paper's
 # settings the object motion field is not learned (rung 3: EPE ratio 0.94-1.0 of a zero field); with these it

@@ -1,6 +1,6 @@
 """The reference checkpoint on synthetic streets it never saw: the table of data_samples/checkpoints/README.md.
 
-    python scripts/eval_reference.py CKPT [CKPT ...] [--json OUT.json]
+    python scripts/eval_reference.py CKPT [CKPT ...] [--json OUT.json] [--oracle depth]
 
 Each checkpoint is scored by `train.validation.validate` (median-scaled depth, the residual's EPE on the moving
 cars and its ratio to a zero field's, the moving-car IoU of the CSAC inliers with its baselines; CSAC with the
@@ -12,7 +12,9 @@ checkpoint's own loss options) on every snippet of three sets of streets, writte
 - `val`: the 8 validation streets of `scripts/train_reference.sh` (seed 7, 30 frames, 224 snippets; the run's
   log scored 32 of them).
 
-Validation boxes carry the §4.1 random margin, drawn once from the checkpoint's `train.seed`.
+Validation boxes carry the §4.1 random margin, drawn once from the checkpoint's `train.seed`. `--oracle depth`
+(or `depth pose`) feeds the true depth (and camera motion) in place of the networks' (`pipeline.oracle_overrides`):
+what the same motion weights give when the depth is right.
 """
 
 from __future__ import annotations
@@ -42,13 +44,13 @@ def write_streets(root: Path, seed: int, streets: int, frames: int, size=(64, 20
     return write_splits(root, {"val": (streets, frames, seed)}, *size)
 
 
-def score(checkpoint: Path, root: Path) -> dict[str, float]:
+def score(checkpoint: Path, root: Path, oracle: tuple[str, ...] = ()) -> dict[str, float]:
     """`validate` of the checkpoint on every validation snippet of `root`, with its own config and loss options."""
     torch.manual_seed(0)
     model, cfg = load_trained_model(checkpoint)
     cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, root=str(root)))
     batches = evenly_spaced_batches(build_dataset(cfg, "val", train=False), 0, cfg.train.batch_size)
-    return validate(model, batches, residual_enabled=True, options=cfg.loss)
+    return validate(model, batches, residual_enabled=True, oracle=oracle, options=cfg.loss)
 
 
 def main() -> dict:
@@ -56,6 +58,8 @@ def main() -> dict:
     parser.add_argument("checkpoints", nargs="+", type=Path)
     parser.add_argument("--sets", nargs="+", choices=sorted(STREET_SETS), default=list(STREET_SETS))
     parser.add_argument("--json", type=Path, help="write the table here")
+    parser.add_argument("--oracle", nargs="+", choices=["depth", "pose"], default=[],
+                        help="feed the true depth / camera motion instead of the networks'")
     args = parser.parse_args()
     torch.set_num_threads(1)
     table = {}
@@ -65,7 +69,7 @@ def main() -> dict:
             continue
         root = write_streets(*STREET_SETS[name])
         for ckpt in args.checkpoints:
-            metrics = score(ckpt, root)
+            metrics = score(ckpt, root, tuple(args.oracle))
             table.setdefault(str(ckpt), {})[name] = metrics
             print(f"{ckpt} on {name}: " + ", ".join(f"{k} {v:.4f}" for k, v in metrics.items()), flush=True)
     if args.json:

@@ -470,6 +470,10 @@ def test_write_splits_lists_each_split_and_renders_once(tmp_path):
     stamp = frame.stat().st_mtime_ns
     write_splits(tmp_path / "a", {"train": (2, 2, 1), "val": (1, 2, 7)}, 24, 80)  # every split file there: no rendering
     assert frame.stat().st_mtime_ns == stamp
+    # a folder whose train.txt lists other streets (as an earlier train_reference.sh left one): refused, named
+    fmt.write_split(tmp_path / "a", "train", ["synth_0007_000"])
+    with pytest.raises(ValueError, match=r"train\.txt lists 1 sequences \(synth_0007_000, \.\.\.\), not the 2 streets of seed 1"):
+        write_splits(tmp_path / "a", {"train": (2, 2, 1), "val": (1, 2, 7)}, 24, 80)
     write_splits(tmp_path / "b", {"train": (1, 2, 3), "val": (1, 2, 3)}, 24, 80)
     assert fmt.read_split(tmp_path / "b", "train") == fmt.read_split(tmp_path / "b", "val") == ["synth_0003_000"]
     assert sorted(p.name for p in (tmp_path / "b").iterdir() if p.is_dir()) == ["synth_0003_000"]

@@ -26,11 +26,20 @@ README_CI = {
 }
 
 
+# the same streets with the true depth fed in (`eval_reference.py --oracle depth`), README's "What limits the
+# moving-car IoU": the EPE ratio and CSAC's IoU on the true field
+README_CI_TRUE_DEPTH = {"motion_epe_ratio": 0.4318, "motion_iou_true": 0.8532}
+
+
 @pytest.fixture(scope="module")
-def scores(tmp_path_factory):
+def ci_streets(tmp_path_factory):
     _, seed, streets, frames = eval_reference.STREET_SETS["ci"]
-    root = eval_reference.write_streets(tmp_path_factory.mktemp("ci"), seed, streets, frames)
-    return eval_reference.score(CHECKPOINT, root)
+    return eval_reference.write_streets(tmp_path_factory.mktemp("ci"), seed, streets, frames)
+
+
+@pytest.fixture(scope="module")
+def scores(ci_streets):
+    return eval_reference.score(CHECKPOINT, ci_streets)
 
 
 @pytest.mark.parametrize("key", sorted(README_CI))
@@ -42,3 +51,12 @@ def test_it_beats_its_baselines(scores):
     assert scores["abs_rel"] < scores["abs_rel_constant"]
     assert scores["motion_epe_ratio"] < 1.0  # the field is better than no field on the moving cars
     assert scores["motion_iou"] > scores["motion_iou_otsu"]
+
+
+def test_with_the_true_depth_the_field_and_csac_do_better(scores, ci_streets):
+    true_depth = eval_reference.score(CHECKPOINT, ci_streets, oracle=("depth",))
+    assert true_depth["abs_rel"] == pytest.approx(0.0, abs=1e-6)  # the depth scored is the ground truth
+    for key, want in README_CI_TRUE_DEPTH.items():
+        assert true_depth[key] == pytest.approx(want, abs=1e-3)
+    assert true_depth["motion_epe_ratio"] < scores["motion_epe_ratio"]
+    assert true_depth["motion_iou_true"] > scores["motion_iou_true"] + 0.2

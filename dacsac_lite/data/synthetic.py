@@ -1016,6 +1016,11 @@ def sequence_seed(seed: int, index: int) -> int:
     return seed * 1000 + index
 
 
+def sequence_names(seed: int, num_sequences: int) -> list[str]:
+    """Folder names of the sequences `write_dataset(..., seed)` writes, in order (`synth_<seed>_<index>`)."""
+    return [f"synth_{seed:04d}_{i:03d}" for i in range(num_sequences)]
+
+
 def write_dataset(
     root: Path,
     num_sequences: int,
@@ -1034,7 +1039,7 @@ def write_dataset(
     if num_sequences < 1:
         raise ValueError(f"num_sequences must be >= 1, got {num_sequences}")
     root = Path(root)
-    names = [f"synth_{seed:04d}_{i:03d}" for i in range(num_sequences)]
+    names = sequence_names(seed, num_sequences)
     for i, name in enumerate(tqdm(names, desc="synthetic sequences", disable=not progress)):
         seq = render_sequence(num_frames, height, width, sequence_seed(seed, i), **options)
         write_sequence(root / name, seq, gt_dtype=gt_dtype)
@@ -1047,12 +1052,21 @@ def write_dataset(
 def write_splits(root: Path, splits: Mapping[str, tuple[int, int, int]], height: int, width: int) -> Path:
     """Render each split `{name: (num_sequences, num_frames, seed)}` into `root` and list it in `name`.txt -> root.
 
-    Nothing is rendered when every split file exists already (a second call reuses the streets); splits with the
-    same triple share their sequences (e.g. the same streets as "train" and "val"). Seeds must differ between
-    splits of different triples, or their sequence names clash.
+    Nothing is rendered when every split file exists already (a second call reuses the streets), and then each must
+    list the streets its triple names, or ValueError (a folder written for other splits, e.g. by an earlier version
+    of this function, which left `write_dataset`'s own `train.txt` in place). Splits with the same triple share
+    their sequences (e.g. the same streets as "train" and "val"). Seeds must differ between splits of different
+    triples, or their sequence names clash.
     """
     root = Path(root)
     if all((root / f"{name}.txt").is_file() for name in splits):
+        for name, (count, _, seed) in splits.items():
+            listed = fmt.read_split(root, name)
+            if listed != sequence_names(seed, count):
+                raise ValueError(
+                    f"{root / f'{name}.txt'} lists {len(listed)} sequences ({', '.join(listed[:2])}, ...), not the "
+                    f"{count} streets of seed {seed} of the split {name!r}: write into a new folder, or remove {root}"
+                )
         return root
     rendered: dict[tuple[int, int, int], list[str]] = {}
     for spec in dict.fromkeys(tuple(v) for v in splits.values()):
