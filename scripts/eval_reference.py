@@ -1,6 +1,6 @@
 """The reference checkpoint on synthetic streets it never saw: the table of data_samples/checkpoints/README.md.
 
-    python scripts/eval_reference.py CKPT [CKPT ...] [--json OUT.json] [--oracle depth]
+    python scripts/eval_reference.py CKPT [CKPT ...] [--json OUT.json] [--oracle depth [pose]]
 
 Each checkpoint is scored by `train.validation.validate` (median-scaled depth, the residual's EPE on the moving
 cars and its ratio to a zero field's, the moving-car IoU of the CSAC inliers with its baselines; CSAC with the
