@@ -8,8 +8,8 @@ snippets, after one warm-up step.
 Overhead ratio: the phase-3 step divided by forward + backward of the two networks alone on the same
 inputs (DepthNet on every frame, MotionNet `ego` on every ordered pair and `residual` on every pair, as
 the pipeline calls them, with the sum of their outputs as the loss), each pair of the two timed back to back,
-the median over the repeats (the phase-3 time and the networks' are the medians of those pairs too). Everything between - the warps,
-the eight losses, CSAC, Adam - is the overhead (aim: at most 1.5).
+the median over the repeats (the phase-3 time and the networks' are the medians of those pairs too).
+Everything between - the warps, the eight losses, CSAC, Adam - is the overhead (aim: at most 1.5).
 
 Shares of a phase-3 step (issue 20): the forward time of the networks (DepthNet, MotionNet ego and residual),
 the warps (stage-1 forward warp, final inverse warp), CSAC (L_mr), the other losses (the objective less CSAC),

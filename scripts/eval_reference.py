@@ -45,7 +45,8 @@ def write_streets(root: Path, seed: int, streets: int, frames: int, size=(64, 20
 
 
 def score(checkpoint: Path, root: Path, oracle: tuple[str, ...] = ()) -> dict[str, float]:
-    """`validate` of the checkpoint on every validation snippet of `root`, with its own config and loss options."""
+    """`validate` of the checkpoint on every validation snippet of `root`, with its own config and loss options;
+    `oracle`: the ground truths fed in place of the networks' ("depth", "pose"; `--oracle`)."""
     torch.manual_seed(0)
     model, cfg = load_trained_model(checkpoint)
     cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, root=str(root)))
