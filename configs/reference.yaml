@@ -1,6 +1,6 @@
 # The reference model's run (issue "a reference model"): the CPU preset's networks and world (lite, 208x64,
 # snippets of 3 frames, batch 4), trained long: 10k + 4k + 2k steps of phases 1-3 on 48 streets
-# (scripts/train_reference.sh writes them and evaluates on 8 streets of another seed). Meant for a GPU
+# (scripts/train_reference.sh writes them, of seed 21, and evaluates on 8 streets of seed 7). Meant for a GPU
 # machine (`train.device: auto`); on the 2-core CPU it takes about six hours of one core and resumes exactly
 # (`--resume`). The shipped data_samples/checkpoints/synthetic_lite.pt is a shorter schedule of this config,
 # 4800 + 200 + 200 steps (`train.epochs=[24,1,1]`, `train.samples_per_epoch=800`; 47 min of one core), on 7

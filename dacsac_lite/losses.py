@@ -10,6 +10,7 @@
 | `ms` | `motion_smoothness_loss` (L_ms)               | Eq. 7 (the paper's reparametrised smoothness)   |
 | `mp` | `motion_sparsity_loss` (L_mp)                 | Li et al. 2020                                  |
 | `mc` | `motion_consistency_loss` (L_mc)              | Gordon et al. 2019 (also Li et al. 2020)        |
+| `rp` | `road_plane_loss` (L_rp, a departure)         | camera-height scale, e.g. Wagstaff & Kelly 2021 |
 
 Every sum of the paper's formulas is taken per pixel (a mean over the pixels that count), as §4.1 says the
 weights were tuned on "per-pixel" losses. Masks are bool tensors `[B,1,H,W]`; a mask with no pixel gives a
@@ -33,6 +34,7 @@ from kornia.filters import gaussian_blur2d
 from dacsac_lite.csac import EPS as CSAC_EPS
 from dacsac_lite.csac import CSACResult, box_pixels, csac_loss, magnitude
 from dacsac_lite.csac_kernels import box_mean, otsu_foreground
+from dacsac_lite.data.boxes import boxes_to_mask
 from dacsac_lite.geometry import check_intrinsics, pixels_to_grid
 from dacsac_lite.shapes import Dims, check_shape
 from dacsac_lite.valuecheck import check_finite, check_values
@@ -359,6 +361,54 @@ def height_prior_loss(
     loss = ((d_box - d_approx).abs() / d_mean).mean()
     # unchecked (inside the training step), a non-positive prior or mean depth gives NaN, which the trainer sees
     return torch.where((height_prior > 0) & (d_mean > 0).all(), loss, torch.nan)
+
+
+ROAD_BAND = (0.8, 0.25, 0.75)  # L_rp's band: rows from 0.8 H down, columns 0.25 W to 0.75 W (the road ahead)
+
+
+def road_plane_depth(K: torch.Tensor, height: int, width: int, camera_height: float) -> torch.Tensor:
+    """Depth of a flat road `camera_height` below a level camera: `f_y h / (v - c_y)` -> [B,1,H,W] (inf at and
+    above the horizon row c_y). K [B,3,3] in pixels of the H x W image.
+
+    >>> K = torch.tensor([[[100.0, 0.0, 10.0], [0.0, 100.0, 5.0], [0.0, 0.0, 1.0]]])
+    >>> road_plane_depth(K, 10, 4, 1.5)[0, 0, 8:, 0]  # rows 8, 9: 150 / 3, 150 / 4
+    tensor([50.0000, 37.5000])
+    """
+    check_intrinsics(K, K.shape[0])
+    v = torch.arange(height, dtype=K.dtype, device=K.device).view(1, 1, height, 1)
+    below = v - K[:, 1, 2].view(-1, 1, 1, 1)
+    plane = K[:, 1, 1].view(-1, 1, 1, 1) * camera_height / below.clamp_min(1e-6)
+    return torch.where(below > 0, plane, torch.full_like(plane, math.inf)).expand(-1, 1, height, width)
+
+
+def road_plane_loss(depth: torch.Tensor, K: torch.Tensor, boxes: list[torch.Tensor], camera_height: float) -> torch.Tensor:
+    """L_rp (a departure): the road ahead at the depth of a flat road `camera_height` below the camera -> scalar.
+
+    depth [B,1,H,W] (> 0); K [B,3,3]; boxes: list of B tensors [N,4] (pixels of `depth`). The mean over the
+    pixels of `ROAD_BAND` that lie below the horizon and outside every box of `|log D - log D_road|`,
+    D_road = `road_plane_depth`. A monocular network's depth has no scale of its own; this term gives it the
+    metres of the known camera height (the synthetic camera and KITTI's: 1.65 m), where L_h's height prior is
+    otherwise learned in whatever scale the depth and camera motion settle on (checkpoint README, session 37).
+    No band pixel: 0, attached to `depth`.
+
+    >>> K = torch.tensor([[[100.0, 0.0, 10.0], [0.0, 100.0, 5.0], [0.0, 0.0, 1.0]]])
+    >>> road = road_plane_depth(K, 10, 4, 1.5).clamp_max(80.0)  # the sky above the horizon at 80
+    >>> road_plane_loss(road, K, [torch.zeros(0, 4)], 1.5), road_plane_loss(2 * road, K, [torch.zeros(0, 4)], 1.5)
+    (tensor(0.), tensor(0.6931))
+    """
+    _check("depth", depth, "B,1,H,W")
+    B, _, H, W = depth.shape
+    if not isinstance(boxes, (list, tuple)) or len(boxes) != B:
+        raise ValueError(f"boxes must be a list of {B} tensors [N,4] (one per image)")
+    if not (math.isfinite(camera_height) and camera_height > 0):
+        raise ValueError(f"camera_height must be a positive finite number (metres), got {camera_height}")
+    road = road_plane_depth(K.to(depth.dtype), H, W, camera_height)
+    top, left, right = ROAD_BAND
+    band = torch.zeros(1, 1, H, W, dtype=torch.bool, device=depth.device)
+    band[..., math.ceil(top * H):, int(left * W):int(right * W)] = True
+    mask = band & torch.isfinite(road) & ~boxes_to_mask(list(boxes), H, W).to(depth.device)
+    error = torch.where(mask, (depth.clamp_min(1e-6).log() - road.log()).abs(), 0.0)  # inf above the horizon
+    return masked_mean(error, mask)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -31,13 +31,14 @@ from dacsac_lite.losses import (
     motion_sparsity_loss,
     normalize_motion,
     photometric_loss,
+    road_plane_loss,
     sample_at,
     smoothness_loss,
 )
 from dacsac_lite.pipeline import PipelineOutput, _frames, gt_residual_overrides, oracle_overrides
 from dacsac_lite.valuecheck import is_finite_number
 
-LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc")  # Eq. 6 subscripts
+LOSS_KEYS: tuple[str, ...] = ("p", "g", "s", "h", "mr", "ms", "mp", "mc", "rp")  # Eq. 6 subscripts; rp a departure
 MOTION_NORMALIZATIONS = ("none", "translation")
 MR_GATES = ("none", "photometric")  # loss.mr_gate: which pixels Eq. 5's foreground term acts on
 HEIGHT_DEPTHS = ("box", "foreground")  # loss.height_depth: which pixels of a box give L_h its object depth
@@ -74,6 +75,8 @@ class LossOptions:
       not pushed up to its box's refined motion;
     - `height_depth`: "box" (L_h's object depth the mean over every box pixel) or "foreground" (over the box's
       Otsu foreground, the nearer pixels: `height_prior_loss(foreground=True)`, Struct2Depth's object mask);
+    - `camera_height`: metres from the camera down to the road, the scale of L_rp (`losses.road_plane_loss`,
+      key `rp`, weight 0 in the paper's phases): 1.65 for the synthetic camera and KITTI's;
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
       steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
@@ -95,6 +98,7 @@ class LossOptions:
     ms_norm: str = "l2"
     mr_gate: str = "none"
     height_depth: str = "box"
+    camera_height: float = 1.65
     ramp_steps: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -126,6 +130,8 @@ def check_loss_options(o: LossOptions) -> None:
         raise ValueError(f"loss.photometric_blur must list positive standard deviations (pixels), got {o.photometric_blur}")
     if o.motion_normalization not in MOTION_NORMALIZATIONS:
         raise ValueError(f"loss.motion_normalization must be one of {MOTION_NORMALIZATIONS}, got {o.motion_normalization!r}")
+    if not (is_finite_number(o.camera_height) and o.camera_height > 0):
+        raise ValueError(f"loss.camera_height must be a positive finite number (metres), got {o.camera_height!r}")
     if o.mr_gate not in MR_GATES:
         raise ValueError(f"loss.mr_gate must be one of {MR_GATES}, got {o.mr_gate!r}")
     if o.height_depth not in HEIGHT_DEPTHS:
@@ -185,7 +191,7 @@ def photometric_evidence(
 def objective(
     outputs: PipelineOutput, batch: Mapping, weights: Mapping[str, float], options: LossOptions | None = None
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Eq. 6: `sum_k lambda_k L_k` over the keys p, g, s, h, mr, ms, mp, mc -> (total, {key: lambda_k L_k}).
+    """Eq. 6: `sum_k lambda_k L_k` over the keys p, g, s, h, mr, ms, mp, mc (and rp) -> (total, {key: lambda_k L_k}).
 
     Terms with weight 0 or absent are not computed (phase 1 computes no motion term). Pair terms are taken
     over all pairs at once: ms and mp are then the mean over pairs, the masked means p, g and mc average
@@ -229,6 +235,11 @@ def objective(
         return height_prior_loss(frames, boxes, outputs.K.repeat(S, 1, 1), outputs.height_prior,
                                  foreground=options.height_depth == "foreground")
 
+    def road_plane() -> torch.Tensor:
+        frames = outputs.depths.transpose(0, 1).flatten(0, 1)  # frame-major [S*B,1,H,W]
+        boxes = _frame_boxes(batch, list(range(S)))
+        return road_plane_loss(frames, outputs.K.repeat(S, 1, 1), boxes, options.camera_height)
+
     def consistency() -> torch.Tensor:
         reverse_residual = torch.cat([outputs.pair(b, a).residual for a, b in outputs.pair_keys])
         mask = f.valid & f.consistent
@@ -248,6 +259,7 @@ def objective(
         "ms": lambda: motion_smoothness_loss(motion_field, D2, options.tau, options.ms_norm),
         "mp": lambda: motion_sparsity_loss(motion_field),
         "mc": consistency,
+        "rp": road_plane,
     }
     terms = {k: weights[k] * terms_fn[k]() for k in LOSS_KEYS if k in weights}
     return sum(terms.values()), terms

@@ -10,7 +10,7 @@ checkpoint's own loss options) on every snippet of three sets of streets, writte
   `--test`);
 - `ci`: the first 2 of those streets (36 snippets), which `tests/test_synthetic_checkpoint.py` recomputes;
 - `val`: the 8 validation streets of `scripts/train_reference.sh` (seed 7, 30 frames, 224 snippets; the run's
-  log scored 32 of them).
+  log scored 32 of them), written in a folder of their own.
 
 Validation boxes carry the §4.1 random margin, drawn once from the checkpoint's `train.seed`. `--oracle depth`
 (or `depth pose`) feeds the true depth (and camera motion) in place of the networks' (`pipeline.oracle_overrides`):
@@ -35,7 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 STREET_SETS = {
     "heldout": (REPO / "out" / "reference_test11", 11, 12, 20),
     "ci": (REPO / "out" / "reference_ci11", 11, 2, 20),
-    "val": (REPO / "out" / "reference_data", 7, 8, 30),
+    "val": (REPO / "out" / "reference_val7", 7, 8, 30),
 }
 
 
@@ -65,9 +65,6 @@ def main() -> dict:
     torch.set_num_threads(1)
     table = {}
     for name in args.sets:
-        if name == "val" and not (STREET_SETS["val"][0] / "val.txt").is_file():
-            print("val: out/reference_data is missing (scripts/train_reference.sh writes it); skipped")
-            continue
         root = write_streets(*STREET_SETS[name])
         for ckpt in args.checkpoints:
             metrics = score(ckpt, root, tuple(args.oracle))

@@ -24,6 +24,8 @@ from dacsac_lite.losses import (
     normalize_motion,
     photometric_error,
     photometric_loss,
+    road_plane_depth,
+    road_plane_loss,
     sample_at,
     smoothness_loss,
     ssim,
@@ -207,6 +209,31 @@ def test_height_prior_hand_values_and_gradient():
     singular[0, 1, 1] = 0.0
     with pytest.raises(ValueError, match="singular"):  # was accepted (D_approx = 0)
         height_prior_loss(depth, boxes, singular, 1.5)
+
+
+def test_road_plane_hand_values_boxes_horizon_and_gradient():
+    K = _K(f=100.0, cx=4.0, cy=3.0)  # H 10 x W 8: the band is rows 8-9, columns 2-5
+    road = road_plane_depth(K, 10, 8, 1.5)
+    assert road[0, 0, 8, 0].item() == 100 * 1.5 / 5 and road[0, 0, 9, 7].item() == 100 * 1.5 / 6
+    assert torch.isinf(road[0, 0, :4]).all() and torch.isfinite(road[0, 0, 4:]).all()  # rows 0-3 at or above c_y
+    depth = road.clamp_max(80.0).clone()
+    no_box = [torch.zeros(0, 4)]
+    assert road_plane_loss(depth, K, no_box, 1.5).item() == 0.0
+    assert abs(road_plane_loss(depth, K, no_box, 3.0).item() - math.log(2)) < 1e-6  # the camera twice as high
+    far = depth.clone()
+    far[..., 8:, 2:4] *= math.e  # half the band one e-fold too far: mean |log| = 0.5
+    assert abs(road_plane_loss(far, K, no_box, 1.5).item() - 0.5) < 1e-6
+    assert road_plane_loss(far, K, [torch.tensor([[2.0, 8.0, 4.0, 10.0]])], 1.5).item() < 1e-6  # a box over them
+    depth = depth.requires_grad_()
+    road_plane_loss(depth * 2, K, no_box, 1.5).backward()
+    touched = depth.grad[0, 0] != 0
+    assert touched[8:, 2:6].all() and touched.sum() == 8  # only the band's 2 x 4 pixels
+    high = _K(f=100.0, cx=4.0, cy=9.5)  # the horizon below the image's last row: no road pixel
+    assert road_plane_loss(torch.ones(1, 1, 10, 8), high, no_box, 1.5).item() == 0.0
+    with pytest.raises(ValueError, match="camera_height"):
+        road_plane_loss(torch.ones(1, 1, 10, 8), K, no_box, 0.0)
+    with pytest.raises(ValueError, match="list of 1"):
+        road_plane_loss(torch.ones(1, 1, 10, 8), K, [], 1.5)
 
 
 # ----------------------------------------------------------------------------------------------

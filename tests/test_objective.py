@@ -25,6 +25,16 @@ def street():
     return batch, out
 
 
+def test_the_synthetic_road_lies_on_the_road_plane_of_the_camera_height(street):
+    """L_rp of the true depth is ~0 at the synthetic camera's 1.65 m (a mean |log| of 6e-4: a few band pixels
+    off the road) and log 2 at half of it."""
+    batch, out = street
+    _, terms = objective(out, batch, {"rp": 1.0})
+    assert terms["rp"].item() < 1e-3
+    _, half = objective(out, batch, {"rp": 1.0}, LossOptions(camera_height=1.65 / 2))
+    assert abs(half["rp"].item() - math.log(2)) < 1e-3
+
+
 def test_blurred_photometric_terms_are_averaged_with_the_full_resolution_term(street):
     batch, out = street
     pair = out.pair(1, 0)

@@ -347,7 +347,7 @@ LEGACY_DEFAULTS: dict[str, Any] = {
     "model.rigid_boxes": False, "model.box_search": False, "model.box_owner": "size", "model.search_mask": False, "model.search_weight": 100.0, "model.search_margin": 0.3, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
-    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.height_depth": "box", "loss.ramp_steps": {}, "train.oracle": [],
+    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.height_depth": "box", "loss.camera_height": 1.65, "loss.ramp_steps": {}, "train.oracle": [],
     "train.freeze": [], "data.scales": [1.0],
 }
 
