@@ -229,16 +229,17 @@ def objective(
     else:
         motion_field = normalize_motion(residual, f.T_2_to_1[:, :3, 3, None, None] + residual)
 
+    def every_frame() -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        """The depths [S*B,1,H,W], K [S*B,3,3] and boxes of all S frames, frame-major (the frame terms h, rp)."""
+        return outputs.depths.transpose(0, 1).flatten(0, 1), outputs.K.repeat(S, 1, 1), _frame_boxes(batch, list(range(S)))
+
     def height() -> torch.Tensor:
-        frames = outputs.depths.transpose(0, 1).flatten(0, 1)  # frame-major [S*B,1,H,W]
-        boxes = _frame_boxes(batch, list(range(S)))
-        return height_prior_loss(frames, boxes, outputs.K.repeat(S, 1, 1), outputs.height_prior,
-                                 foreground=options.height_depth == "foreground")
+        frames, K, boxes = every_frame()
+        return height_prior_loss(frames, boxes, K, outputs.height_prior, foreground=options.height_depth == "foreground")
 
     def road_plane() -> torch.Tensor:
-        frames = outputs.depths.transpose(0, 1).flatten(0, 1)  # frame-major [S*B,1,H,W]
-        boxes = _frame_boxes(batch, list(range(S)))
-        return road_plane_loss(frames, outputs.K.repeat(S, 1, 1), boxes, options.camera_height)
+        frames, K, boxes = every_frame()
+        return road_plane_loss(frames, K, boxes, options.camera_height)
 
     def consistency() -> torch.Tensor:
         reverse_residual = torch.cat([outputs.pair(b, a).residual for a, b in outputs.pair_keys])
