@@ -1,6 +1,7 @@
 # The KITTI mini checkpoint (issue "real data learns"; data_samples/checkpoints/README.md, "KITTI mini"):
-# the reference synthetic checkpoint fine-tuned on the first 15 of the 20 real frames of ../shared/real/kitti_raw_mini,
-#   dacsac-lite train --config configs/kitti_mini.yaml --init data_samples/checkpoints/synthetic_lite.pt --out runs/kitti_mini
+# the session-35 reference synthetic checkpoint (git history: `git show 9b2047b:data_samples/checkpoints/synthetic_lite.pt
+# > out/synthetic_lite_s35.pt`) fine-tuned on the first 15 of the 20 real frames of ../shared/real/kitti_raw_mini,
+#   dacsac-lite train --config configs/kitti_mini.yaml --init out/synthetic_lite_s35.pt --out runs/kitti_mini
 # DepthNet only: 200 steps of phase 1 at 208x64 with the ego-motion network frozen as the synthetic world trained
 # it. On these frames the phase-1 objective prefers a camera driving backwards (the overtaking tanker), and
 # fine-tuning the ego network as well either reverses the camera or breaks the depth (README); the synthetic

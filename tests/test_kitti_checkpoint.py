@@ -35,7 +35,7 @@ README_ABS_REL = {"train": (0.2187, 0.3786), "held-out": (0.2334, 0.3502)}
 README_LAST_Z = 3.184  # camera z of the last pose of `dacsac-lite infer`'s poses.txt (network units)
 README_ODOMETRY = (0.0149, 2.8276, 2.0618)  # (snippet ATE, t_err %, r_err deg/100 m) on the generated sequence
 README_ODOMETRY_LINE = (0.0227, 7.0731, 0.5093)  # the same of the constant-velocity line
-README_SYNTHETIC_LAST_Z = 2.931  # the same for synthetic_lite.pt (the reference checkpoint, zero-shot)
+README_SYNTHETIC_LAST_Z = 1.204  # the same for synthetic_lite.pt (the reference checkpoint, zero-shot)
 
 pytestmark = pytest.mark.skipif(not REAL.is_dir(), reason="../shared/real/kitti_raw_mini not present")
 

@@ -20,15 +20,15 @@ spec.loader.exec_module(eval_reference)
 
 # data_samples/checkpoints/README.md, the reference checkpoint's "CI subset" row
 README_CI = {
-    "abs_rel": 0.1465, "abs_rel_obj": 0.4098, "abs_rel_constant": 0.4673, "abs_rel_obj_constant": 0.5842,
-    "motion_epe_ratio": 0.6024, "motion_cosine": 0.7271, "motion_iou": 0.5417, "motion_iou_box": 0.6108,
-    "motion_iou_otsu": 0.4244,
+    "abs_rel": 0.1347, "abs_rel_obj": 0.2124, "abs_rel_constant": 0.4673, "abs_rel_obj_constant": 0.5842,
+    "motion_epe_ratio": 0.6330, "motion_cosine": 0.7042, "motion_iou": 0.4964, "motion_iou_box": 0.6108,
+    "motion_iou_otsu": 0.4625,
 }
 
 
 # the same streets with the true depth fed in (`eval_reference.py --oracle depth`), README's "What limits the
 # moving-car IoU": the EPE ratio and CSAC's IoU on the true field
-README_CI_TRUE_DEPTH = {"motion_epe_ratio": 0.4318, "motion_iou_true": 0.8532}
+README_CI_TRUE_DEPTH = {"motion_epe_ratio": 0.3609, "motion_iou_true": 0.8532}
 
 
 @pytest.fixture(scope="module")
