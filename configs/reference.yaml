@@ -3,9 +3,10 @@
 # (scripts/train_reference.sh writes them, of seed 21, and evaluates on 8 streets of seed 7). Meant for a GPU
 # machine (`train.device: auto`); on the 2-core CPU it takes about six hours of one core and resumes exactly
 # (`--resume`). The shipped data_samples/checkpoints/synthetic_lite.pt is a shorter schedule of this config,
-# 4800 + 200 + 200 steps (`train.epochs=[24,1,1]`, `train.samples_per_epoch=800`; 47 min of one core), on 7
-# streets of seed 7 (a data folder written by an earlier script): its README has the commands and its numbers on
-# held-out streets, and those of the same schedule on the 48 streets.
+# 8000 + 200 + 200 steps (`train.epochs=[40,1,1]`, `train.samples_per_epoch=800`; about 72 min of one core) with
+# the road-plane term L_rp added (`loss.weights.phase1.rp=0.1`, `loss.weights.phase3.rp=0.1`; not in this file,
+# whose loss section the demo shares): its README has the commands and its numbers on held-out streets, and those
+# of the earlier checkpoints.
 # The motion is the ladder's rung-3 recipe (benchmarks/bench_motion_ladder.py, chapter 06): each line below under
 # "departures" is a named option, and the paper's setting is one `--set` away (given beside it). With the paper's
 # settings the object motion field is not learned (rung 3: EPE ratio 0.94-1.0 of a zero field); with these it
