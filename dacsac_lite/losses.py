@@ -230,6 +230,34 @@ def auto_mask(
     return photometric_error(target, warped, gammas, window) < photometric_error(target, source, gammas, window)
 
 
+def min_reprojection_mask(error: torch.Tensor, valid: torch.Tensor, targets: list[int]) -> torch.Tensor:
+    """Monodepth2's per-pixel minimum reprojection as a mask: True where a pair's error is the least of the
+    valid errors of the pairs that share its target (the first such pair on a tie).
+
+    error [P*B,1,H,W] (`photometric_error`), valid [P*B,1,H,W] bool, both pair-major; targets: the target
+    frame of each of the P pairs. A pixel is False in every pair where no pair of its target is valid.
+    The masked mean of L_p then averages, over the target pixels, the best source's error: a pixel that one
+    source does not see (out of view, occluded) is scored by the other.
+
+    >>> error = torch.tensor([0.2, 0.1, 0.3]).view(3, 1, 1, 1)  # pairs (0, 1), (2, 1), (1, 0); B = 1
+    >>> min_reprojection_mask(error, torch.ones(3, 1, 1, 1, dtype=torch.bool), [1, 1, 0]).flatten().tolist()
+    [False, True, True]
+    """
+    dims = _check("error", error, "N,1,H,W")
+    _check("valid", valid, "N,1,H,W", dims)
+    P = len(targets)
+    if P == 0 or dims["N"] % P:
+        raise ValueError(f"error has {dims['N']} images, not a multiple of the {P} pairs in targets")
+    e = torch.where(valid, error.detach(), torch.full_like(error, float("inf"))).view(P, -1, *error.shape[1:])
+    keep = torch.zeros_like(valid).view(P, *e.shape[1:])
+    for t in set(targets):
+        idx = torch.tensor([i for i, x in enumerate(targets) if x == t])
+        best = e[idx].argmin(0)  # [B,1,H,W]
+        for j, i in enumerate(idx.tolist()):
+            keep[i] = best == j
+    return keep.view_as(valid) & valid
+
+
 def photometric_loss(
     target: torch.Tensor,
     warped: torch.Tensor,

@@ -25,11 +25,13 @@ from dacsac_lite.losses import (
     blur,
     geometric_loss,
     height_prior_loss,
+    min_reprojection_mask,
     motion_consistency_loss,
     motion_regularization_loss,
     motion_smoothness_loss,
     motion_sparsity_loss,
     normalize_motion,
+    photometric_error,
     photometric_loss,
     road_plane_loss,
     sample_at,
@@ -77,6 +79,11 @@ class LossOptions:
       Otsu foreground, the nearer pixels: `height_prior_loss(foreground=True)`, Struct2Depth's object mask);
     - `camera_height`: metres from the camera down to the road, the scale of L_rp (`losses.road_plane_loss`,
       key `rp`, weight 0 in the paper's phases): 1.65 for the synthetic camera and KITTI's;
+    - `min_reprojection`: L_p per target pixel from its best source only (Monodepth2's minimum reprojection,
+      `losses.min_reprojection_mask`, over the pairs that share the target; after `auto_mask`), instead of the
+      mean over the pairs: a pixel that one neighbour does not see (a near car leaving the view, an occluded
+      road) is scored by the other (2000 phase-1 steps from the reference run's 8000-step weights, held-out
+      AbsRel 0.137 against 0.140; with `data.scale_range` [1, 1] 0.128 against 0.134; checkpoint README);
     - `ramp_steps`: {loss key: n}: that term's weight grows linearly from 0 to its value over the first n
       steps of every phase that uses it (`ramped_weights`; Dynamo-Depth ramps its motion terms).
     """
@@ -99,6 +106,7 @@ class LossOptions:
     mr_gate: str = "none"
     height_depth: str = "box"
     camera_height: float = 1.65
+    min_reprojection: bool = False
     ramp_steps: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -216,6 +224,9 @@ def objective(
         mask = valid
         if options.auto_mask:
             mask = mask & auto_mask(I2, _frames(outputs.images, sources), f.warped_image, gammas, options.ssim_window)
+        if options.min_reprojection:
+            error = photometric_error(I2, f.warped_image, gammas, options.ssim_window)
+            mask = min_reprojection_mask(error, mask, targets)
         args = (mask, f.inconsistency, options.inconsistency_threshold, gammas, options.ssim_window)
         terms = [photometric_loss(I2, f.warped_image, *args)]
         for sigma in options.photometric_blur:

@@ -11,6 +11,7 @@ from dacsac_lite.losses import (
     PAPER_GAMMAS,
     SC_SFM_GAMMAS,
     auto_mask,
+    min_reprojection_mask,
     blur,
     geometric_inconsistency,
     geometric_loss,
@@ -128,6 +129,17 @@ def test_auto_mask_keeps_pixels_where_the_warp_helps():
     assert m.dtype == torch.bool and m.shape == (1, 1, 6, 12)
     assert not m[..., :5].any()
     assert m[..., 7:].all()
+
+
+def test_min_reprojection_keeps_the_best_valid_source_of_each_target_pixel():
+    """Pairs (0, 1), (2, 1), (1, 0), B = 1, four pixels: the lower of the two errors of target 1, unless that pair
+    is not valid there; target 0 has one source, kept where valid; no valid pair keeps nothing."""
+    error = torch.tensor([[0.2, 0.5, 0.4, 0.3], [0.1, 0.6, 0.9, 0.3], [0.7, 0.7, 0.7, 0.7]]).view(3, 1, 2, 2)
+    valid = torch.tensor([[1, 1, 1, 0], [1, 1, 0, 0], [1, 0, 1, 1]], dtype=torch.bool).view(3, 1, 2, 2)
+    keep = min_reprojection_mask(error, valid, [1, 1, 0]).view(3, 4).int().tolist()
+    assert keep == [[0, 1, 1, 0], [1, 0, 0, 0], [1, 0, 1, 1]]
+    with pytest.raises(ValueError, match="multiple"):
+        min_reprojection_mask(error, valid, [1, 1])
 
 
 def test_geometric_inconsistency_and_loss_hand_values():

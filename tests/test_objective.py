@@ -8,7 +8,8 @@ import torch
 
 from dacsac_lite.csac import csac_loss
 from dacsac_lite.data.synthetic import render_sequence
-from dacsac_lite.losses import blur, height_prior_loss, motion_sparsity_loss, normalize_motion, photometric_error, photometric_loss, sample_at
+from dacsac_lite.losses import (blur, height_prior_loss, min_reprojection_mask, motion_sparsity_loss, normalize_motion,
+                                photometric_error, photometric_loss, sample_at)
 from dacsac_lite.objective import LossOptions, objective, objective_profile, photometric_evidence, ramped_weights
 from dacsac_lite.pipeline import DacsacModel, gt_residual_overrides
 
@@ -76,6 +77,37 @@ def test_the_auto_mask_uses_the_ssim_window_of_l_p(street):
     _, terms = objective(out, batch, {"p": 1.0}, LossOptions(auto_mask=True, ssim_window=7))
     by_hand = photometric_loss(target, pair.warped_image, masked(7), pair.inconsistency, None, gammas, 7)
     assert torch.allclose(terms["p"], by_hand, atol=1e-6)
+
+def test_min_reprojection_scores_each_target_pixel_by_its_better_source():
+    """True depth and poses, target 1 seen from frames 0 and 2; frame 0's right half painted over (as a car that
+    hides it would): the mean over the pairs counts the painted pixels, the minimum takes frame 2 there, and
+    equals the mean over the target's pixels of the error of the source with the lower one (then weighted by
+    1 - D_diff, as L_p is)."""
+    seq = render_sequence(3, 48, 160, seed=3)
+    images = seq.images.clone()
+    images[0, :, :, 80:] = 0.5
+    batch = {"images": images[None], "K": seq.K[None], "boxes": [seq.boxes]}
+    torch.manual_seed(0)
+    with torch.no_grad():
+        out = DacsacModel(preset="lite")(batch, residual_enabled=False, pairs=[(0, 1), (2, 1)],
+                                         overrides={"depth": seq.depth[None], "pose": seq.cam_to_world[None]})
+    options = LossOptions(gammas=[1.0, 0.0], mask_disoccluded=False)
+    _, mean = objective(out, batch, {"p": 1.0}, options)
+    _, best = objective(out, batch, {"p": 1.0}, dataclasses.replace(options, min_reprojection=True))
+    a, b = out.pair(0, 1), out.pair(2, 1)
+    target = images[None, 1]
+    inf = torch.tensor(float("inf"))
+    l1 = [torch.where(p.valid, (target - p.warped_image).abs().mean(1, keepdim=True), inf) for p in (a, b)]
+    weighted = [e * (1 - p.inconsistency) for e, p in zip(l1, (a, b))]  # L_p's weight, after the choice
+    low = torch.where(l1[0] <= l1[1], weighted[0], weighted[1])
+    by_hand = low[torch.isfinite(low)].mean()
+    assert torch.allclose(best["p"], by_hand, atol=1e-6)
+    assert best["p"] < 0.6 * mean["p"]  # 0.042 against 0.073
+    keep = min_reprojection_mask(torch.cat(l1).nan_to_num(posinf=9.0), torch.cat([a.valid, b.valid]), [1, 1])
+    seen_by_2 = b.valid[..., 80:]
+    # the painted half: frame 2 on 95 % of the pixels it sees (frame 0's flat 0.5 gray fits some road pixels)
+    assert keep[:1, ..., 80:][seen_by_2].float().mean() < 0.1
+
 
 def test_translation_normalisation_of_the_sparsity_term(street):
     batch, out = street
@@ -183,3 +215,4 @@ def test_height_depth_reaches_l_h():
     assert h_fg == pytest.approx(want.item(), rel=1e-5) and h_fg != pytest.approx(h_box)
     with pytest.raises(ValueError, match="height_depth"):
         LossOptions(height_depth="mask")
+

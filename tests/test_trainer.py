@@ -81,6 +81,23 @@ def test_data_scales_cycle_the_batch_size_over_the_steps(data_root, tmp_path, mo
         tiny(data_root, tmp_path, "data.scales=[0.3]")
 
 
+def test_data_scale_range_sets_the_zoom_of_the_augmentation(data_root, tmp_path):
+    """data.scale_range: the training snippets' focal length grows by the drawn zoom, in [1, 1.15] by default,
+    not at all with [1, 1]; a range that shrinks is refused."""
+    from dacsac_lite.train.trainer import build_dataset
+
+    def focal_ratios(*overrides):
+        cfg = tiny(data_root, tmp_path, *overrides)
+        plain, augmented = build_dataset(cfg, "train", train=False), build_dataset(cfg, "train", train=True)
+        return [float(augmented[i]["K"][1, 1] / plain[i]["K"][1, 1]) for i in range(len(plain))]
+
+    zooms = focal_ratios()
+    assert all(1.0 <= z <= 1.15 + 1e-6 for z in zooms) and max(zooms) > 1.01
+    assert focal_ratios("data.scale_range=[1.0, 1.0]") == pytest.approx([1.0] * len(zooms))
+    with pytest.raises(ValueError, match="data.scale_range"):
+        tiny(data_root, tmp_path, "data.scale_range=[0.9, 1.0]")
+
+
 def test_freeze_leaves_the_motion_network_untrained(data_root, tmp_path):
     """train.freeze (fine-tuning DepthNet only): phase 1 changes DepthNet, not one number of MotionNet."""
     freeze = "train.freeze=[motion_encoder, ego_decoder]"

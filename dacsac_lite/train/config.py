@@ -41,8 +41,13 @@ class DataConfig:
     height: int = 256  # network input size; frames are resized to it
     width: int = 832
     snippet_length: int = 3  # target = middle frame, the others are sources
-    augment: bool = True  # SC-SfMLearner: random horizontal flip, random scale (1-1.15) and crop
+    augment: bool = True  # SC-SfMLearner: random horizontal flip, random scale (`scale_range`) and crop
     box_margin: float = 0.1  # each box grows by a random margin up to this fraction of its size (§4.1)
+    # augment's random zoom: scale per axis uniform in [low, high], then a crop back to height x width (K follows);
+    # SC-SfMLearner's [1.0, 1.15]; [1.0, 1.0] = no zoom (a departure: a single image cannot tell the zoom, so the
+    # depth network sees a zoomed road at the same metres look nearer; 2000 phase-1 steps from the reference run's
+    # 8000-step weights: held-out AbsRel 0.134 against 0.140, data_samples/checkpoints/README.md)
+    scale_range: list[float] = field(default_factory=lambda: [1.0, 1.15])
     # resize factor of the training batches, cycled over a phase's steps (step k: scales[k % len(scales)]);
     # [1.0] = every step at height x width (the paper); e.g. [1.0, 0.625]: every other step at 5/8 the size
     # (a departure, mixed resolution: a wider capture range for the photometric loss; measured: the cars 0.03-0.04
@@ -180,6 +185,9 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"data.scales must be a non-empty list of factors in (0, 1], got {d.scales}")
     if min(round(x * d.height) for x in d.scales) < 16 or min(round(x * d.width) for x in d.scales) < 16:
         raise ValueError(f"data.scales {d.scales} make batches smaller than 16 pixels at {d.height}x{d.width}")
+    if not (len(d.scale_range) == 2 and all(isinstance(x, (int, float)) for x in d.scale_range)
+            and 1 <= d.scale_range[0] <= d.scale_range[1]):
+        raise ValueError(f"data.scale_range must be [low, high] with 1 <= low <= high (the zoom only enlarges), got {d.scale_range}")
     m = cfg.model
     if not (m.residual_scale > 0 and m.residual_scale != float("inf")):
         raise ValueError(f"model.residual_scale must be a positive finite number, got {m.residual_scale}")
@@ -347,8 +355,8 @@ LEGACY_DEFAULTS: dict[str, Any] = {
     "model.rigid_boxes": False, "model.box_search": False, "model.box_owner": "size", "model.search_mask": False, "model.search_weight": 100.0, "model.search_margin": 0.3, "loss.gammas": [0.3, 1.5], "loss.inconsistency_threshold": None, "loss.mask_disoccluded": True, "loss.auto_mask": False,
     "loss.tau": 0.1, "loss.csac_alpha": 30.0, "loss.csac_beta": 0.2, "loss.csac_hypotheses": 32, "loss.csac_eps": 0.001,
     "loss.csac_relative_floor": 0.0, "loss.csac_attract": 0.0, "loss.ssim_window": 3, "loss.photometric_blur": [],
-    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.height_depth": "box", "loss.camera_height": 1.65, "loss.ramp_steps": {}, "train.oracle": [],
-    "train.freeze": [], "data.scales": [1.0],
+    "loss.motion_normalization": "none", "loss.ms_norm": "l2", "loss.mr_gate": "none", "loss.height_depth": "box", "loss.camera_height": 1.65, "loss.min_reprojection": False, "loss.ramp_steps": {}, "train.oracle": [],
+    "train.freeze": [], "data.scales": [1.0], "data.scale_range": [1.0, 1.15],
 }
 
 

@@ -124,7 +124,7 @@ def build_dataset(cfg: Config, split: str, train: bool) -> SequenceFolder:
     d = cfg.data
     return SequenceFolder(
         d.root, split=split, sequence_length=d.snippet_length, augment=train and d.augment,
-        height=d.height, width=d.width, seed=cfg.train.seed, box_margin=d.box_margin,
+        height=d.height, width=d.width, seed=cfg.train.seed, box_margin=d.box_margin, scale_range=tuple(d.scale_range),
     )
 
 
