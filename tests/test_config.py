@@ -102,9 +102,11 @@ def test_every_loss_and_model_option_is_reachable_and_fingerprinted():
         "loss.csac_relative_floor=0.1", "loss.csac_hypotheses=null", "loss.auto_mask=true", "loss.tau=0.5",
         "model.splat_upscale=1", "model.height_prior=1.6", "train.oracle=[depth, pose]", "model.rigid_boxes=true",
         "model.box_search=true", "model.search_mask=true", "model.box_owner=depth", "model.search_weight=3",
-        "model.search_margin=0.01", "loss.height_depth=foreground",
+        "model.search_margin=0.01", "loss.height_depth=foreground", "loss.min_reprojection=true",
+        "data.scale_range=[1.0, 1.0]",
     ])
     assert changed.loss.gammas == [1.0, 0.0] and changed.loss.photometric_blur == [2.0, 4.0]
+    assert changed.loss.min_reprojection is True and changed.data.scale_range == [1.0, 1.0]
     assert changed.loss.csac_hypotheses is None and changed.model.splat_upscale == 1
     assert changed.train.oracle == ["depth", "pose"]
     assert run_fingerprint(base) != run_fingerprint(changed)
