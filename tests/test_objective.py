@@ -78,6 +78,7 @@ def test_the_auto_mask_uses_the_ssim_window_of_l_p(street):
     by_hand = photometric_loss(target, pair.warped_image, masked(7), pair.inconsistency, None, gammas, 7)
     assert torch.allclose(terms["p"], by_hand, atol=1e-6)
 
+
 def test_min_reprojection_scores_each_target_pixel_by_its_better_source():
     """True depth and poses, target 1 seen from frames 0 and 2; frame 0's right half painted over (as a car that
     hides it would): the mean over the pairs counts the painted pixels, the minimum takes frame 2 there, and
@@ -215,4 +216,3 @@ def test_height_depth_reaches_l_h():
     assert h_fg == pytest.approx(want.item(), rel=1e-5) and h_fg != pytest.approx(h_box)
     with pytest.raises(ValueError, match="height_depth"):
         LossOptions(height_depth="mask")
-
